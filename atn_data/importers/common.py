@@ -66,12 +66,14 @@ class ImportResult:
         return [f"{self.job.clip_id}: skipped {n} {why}" for why, n in sorted(self.skipped.items())]
 
 
-def sha256_file(path: Path, chunk: int = 8 * 1024 * 1024) -> str:
-    """Streaming sha256 of a file."""
+def sha256_file(path: Path, chunk: int = 4 * 1024 * 1024) -> str:
+    """Streaming sha256 of a file through one reused buffer (no new bytes object per read)."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
+    buf = bytearray(chunk)
+    view = memoryview(buf)
+    with open(path, "rb", buffering=0) as f:
+        while n := f.readinto(buf):
+            h.update(view[:n])
     return h.hexdigest()
 
 
