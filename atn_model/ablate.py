@@ -20,7 +20,7 @@ from typing import Any
 from atn_data.errors import BadInputError
 from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
-from atn_model.config import ModelConfig, TrainConfig
+from atn_model.config import ModelConfig, TrainConfig, model_config_of_run
 from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate
 from atn_model.train import Track, _no_track, side_cameras, train
 
@@ -68,6 +68,7 @@ class AblateConfig:
     pretrained: dict[str, str | None] | None = None  # backbone -> ImageNet safetensors
     closed_loop_km: float = 1.0
     eval_workers: int = 0
+    flow_stabilise: bool = True  # ATN rows with flow: median-subtracted (False: the paper's raw)
 
     def __post_init__(self) -> None:
         unknown = set(self.rows) - set(ROW_KEYS)
@@ -93,10 +94,11 @@ def _complete(run: Path, epochs: int) -> bool:
     return bool(cfg.get("weights")) and int(cfg.get("epochs_done", 0)) >= epochs
 
 
-def _check_side_cameras(run: Path, shards: Path, tcfg: TrainConfig) -> None:
-    """A finished row is reused only if it was trained with the side-camera correction asked
-    now (runs from before side cameras had none)."""
-    stored = ckpt.read_run_config(run)["train"].get("side_cameras_deg") or 0.0
+def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConfig) -> None:
+    """A finished row is reused only if it was trained with the side-camera correction and the
+    flow asked now (runs from before either option had none / raw flow)."""
+    config = ckpt.read_run_config(run)
+    stored = config["train"].get("side_cameras_deg") or 0.0
     asked = side_cameras(shards, tcfg).deg
     if abs(float(stored) - asked) > 1e-9:
         raise BadInputError(
@@ -104,13 +106,30 @@ def _check_side_cameras(run: Path, shards: Path, tcfg: TrainConfig) -> None:
             f"trained with side cameras {stored:g} deg, asked {asked:g}: pick another --out "
             "or pass --side-cameras to match",
         )
+    stored_model = model_config_of_run(config["model"])
+    if model.flow != "none" and stored_model.flow_stabilise != model.flow_stabilise:
+        had, want = (
+            "stabilised" if v else "raw"
+            for v in (stored_model.flow_stabilise, model.flow_stabilise)
+        )
+        raise BadInputError(
+            run,
+            f"trained with {had} flow, asked {want}: pick another --out or pass "
+            f"{'--flow-raw' if had == 'raw' else 'no --flow-raw'} to match",
+        )
+
+
+def row_model(row: Row, acfg: AblateConfig) -> ModelConfig:
+    """The network a row trains under this ablation's settings."""
+    return replace(row.model, flow_stabilise=acfg.flow_stabilise)
 
 
 def _train_row(
     row: Row, shards: Path, run: Path, acfg: AblateConfig, track: Track, log: Callable
 ) -> None:
+    model = row_model(row, acfg)
     if _complete(run, acfg.train.epochs):
-        _check_side_cameras(run, shards, acfg.train)
+        _check_reusable(run, shards, model, acfg.train)
         log(f"{row.name}: reusing {run}")
         return
     tcfg = replace(acfg.train)
@@ -118,7 +137,7 @@ def _train_row(
         tcfg.pretrained = acfg.pretrained.get(row.model.backbone)
     resume = (run / ckpt.LAST).exists()
     log(f"{row.name}: training into {run}" + (" (resuming)" if resume else ""))
-    train(shards, run, replace(row.model), tcfg, resume=resume, track=track, log=log)
+    train(shards, run, model, tcfg, resume=resume, track=track, log=log)
 
 
 def _eval_row(
@@ -194,6 +213,9 @@ def run_column(
         entry["pretrained"] = config.get("init", {}).get("pretrained", {}).get("source")
         entry["params"] = config.get("params")
         entry["side_cameras_deg"] = config.get("side_cameras", {}).get("deg", 0.0)
+        stored_model = model_config_of_run(config["model"])
+        if stored_model.flow != "none" and stored_model.model == "atn":
+            entry["flow"] = "stabilised" if stored_model.flow_stabilise else "raw"
         results[row.key] = entry
     return results
 
@@ -257,6 +279,16 @@ def markdown(table: dict[str, Any]) -> str:
             "Simulator rows trained on the side cameras too (steering correction "
             f"{'/'.join(f'{d:g}' for d in sides if d)} deg; evaluation on the centre camera)."
         )
+    flows = sorted(
+        {r[c]["flow"] for r in table["rows"] for c in cols if (r.get(c) or {}).get("flow")}
+    )
+    if flows == ["stabilised"]:
+        notes.append(
+            "Optical flow: each map's median subtracted before the CNN (the car's own turning "
+            "removed; --flow-raw gives the paper's raw flow)."
+        )
+    elif flows:
+        notes.append(f"Optical flow: {' and '.join(flows)} (see each row's run).")
     keys = {r["key"] for r in table["rows"]}
     pre = table["settings"].get("pretrained") or {}
     scratch = [b for b in ("vgg", "resnet") if b in keys and not pre.get(b)]

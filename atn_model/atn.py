@@ -72,11 +72,12 @@ class ATN(nn.Module):
             pair = preprocess.rescale(torch.cat([prev_img, img], dim=1), cfg.flow_net_scale)
             flow = preprocess.resize(self.flownet(pair), size)
             out["flow"] = flow
-            parts.append(flow)
+            parts.append(preprocess.stabilise(flow) if cfg.flow_stabilise else flow)
         elif cfg.flow == "dis":
             if flow_px is None:
                 raise ValueError("this model takes DIS flow: the window reader needs flow=True")
-            parts.append(preprocess.flow(flow_px, cfg))
+            flow = preprocess.flow(flow_px, cfg)
+            parts.append(preprocess.stabilise(flow) if cfg.flow_stabilise else flow)
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
         out["features"] = self.backbone(x)
         return out

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from atn_data.errors import BadCheckpointError, BadInputError
 from atn_data.layout import temp_path_for
-from atn_model.config import ModelConfig, from_dict
+from atn_model.config import ModelConfig, model_config_of_run
 
 CONFIG = "config.json"
 MODEL = "model.safetensors"
@@ -250,7 +250,7 @@ def load_run_model(
 
     cfg = read_run_config(Path(run_dir))
     try:
-        mcfg = from_dict(ModelConfig, cfg["model"])
+        mcfg = model_config_of_run(cfg["model"])
     except (KeyError, TypeError, ValueError) as exc:
         raise BadInputError(Path(run_dir) / CONFIG, f"model config unreadable ({exc})") from exc
     model = build_model(mcfg)

@@ -61,6 +61,11 @@ class ModelConfig:
     kin_scale: tuple[float, ...] = KINEMATICS_SCALE
     prev_scale_deg: float = PREV_STEERING_SCALE_DEG
     flow_scale_px: float = 4.0
+    # Subtract each flow map's median (u, v) before the CNN sees it: the car's own turning shows
+    # as a near-uniform sideways shift, and a network that reads it copies the turn it is in
+    # (in closed loop, any drift grows into a spin-out). False is the paper's raw flow and what
+    # runs written before this option hold (`model_config_of_run`).
+    flow_stabilise: bool = True
     steering_frame: str = "road_wheel"
 
     def __post_init__(self) -> None:
@@ -163,3 +168,9 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     """Inverse of `to_dict`, ignoring keys this version does not know."""
     known = {f.name for f in fields(cls)}
     return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def model_config_of_run(data: dict[str, Any]) -> ModelConfig:
+    """A run's stored model config; options added since it was written take the value that
+    reproduces what it was trained with."""
+    return from_dict(ModelConfig, {"flow_stabilise": False, **data})

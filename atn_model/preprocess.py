@@ -43,6 +43,13 @@ def flow(flow_px: Tensor, cfg: ModelConfig) -> Tensor:
     return x * scale / cfg.flow_scale_px
 
 
+def stabilise(flow_maps: Tensor) -> Tensor:
+    """(N, 2, h, w) flow minus each map's median (u, v): the ego-rotation (a near-uniform shift)
+    goes, the parallax of the road and the motion of other cars stay."""
+    median = flow_maps.flatten(2).median(dim=2).values
+    return flow_maps - median[:, :, None, None]
+
+
 def labels(label_ids: Tensor, cfg: ModelConfig, size: tuple[int, int]) -> Tensor:
     """uint8 (N, H, W) class ids to int64 (N, h, w), nearest neighbour (ids must not blend)."""
     x = _crop(label_ids.unsqueeze(1).float(), cfg)

@@ -31,7 +31,14 @@ from atn_model import checkpoint as ckpt
 from atn_model import preprocess
 from atn_model.atn import build_model
 from atn_model.backbones import count_params
-from atn_model.config import KINEMATICS_INPUTS, ModelConfig, TrainConfig, from_dict, to_dict
+from atn_model.config import (
+    KINEMATICS_INPUTS,
+    ModelConfig,
+    TrainConfig,
+    from_dict,
+    model_config_of_run,
+    to_dict,
+)
 from atn_model.rerun_log import TrainLog
 
 T = TypeVar("T")
@@ -201,6 +208,14 @@ def epoch_indices(
         idx = idx[: tcfg.samples_per_epoch]
     per_rank = len(idx) // d.world
     return idx[d.rank * per_rank : (d.rank + 1) * per_rank].tolist()
+
+
+def _flow_note(mcfg: ModelConfig) -> str:
+    """What the log line says of the flow input ('' when the model takes none)."""
+    if mcfg.model != "atn" or mcfg.flow == "none":
+        return ""
+    kind = "median-subtracted" if mcfg.flow_stabilise else "raw (--flow-raw)"
+    return f"flow: {mcfg.flow}, {kind}; "
 
 
 def fit_kinematics(mcfg: ModelConfig, shards: Path) -> None:
@@ -513,7 +528,7 @@ def train(
     if resume:
         stored = ckpt.read_run_config(run)
         epochs = tcfg.epochs
-        mcfg = from_dict(ModelConfig, stored["model"])
+        mcfg = model_config_of_run(stored["model"])
         # A run from before side cameras trained without them: it goes on without them.
         tcfg = from_dict(TrainConfig, {"side_cameras_deg": 0.0, **stored["train"]})
         tcfg.epochs = epochs
@@ -563,7 +578,7 @@ def train(
             f"{mcfg.describe()}: {config['params']:,} parameters; {len(train_idx)} train and "
             f"{len(val_idx)} validation windows ({train_ds.steering_frame}); previous steering "
             f"in training: {config['prev_steering']['train']}; side cameras: {sides.note}; "
-            f"device {device}" + (f" x{d.world}" if d.world > 1 else "")
+            f"{_flow_note(mcfg)}device {device}" + (f" x{d.world}" if d.world > 1 else "")
         )
     tlog = TrainLog(run / "train.rrd" if d.main else None, run.name)
     if d.main:

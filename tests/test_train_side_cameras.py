@@ -10,7 +10,7 @@ import pytest
 from test_train_support import SIDE_OFFSET_M, comma_shards, sim_shards
 
 from atn_data.errors import BadInputError
-from atn_model.ablate import _check_side_cameras
+from atn_model.ablate import _check_reusable
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG, side_cameras, train
 
@@ -82,10 +82,11 @@ def test_resolution_by_shards(data):
 
 
 def test_ablate_reuses_a_row_only_with_the_same_side_cameras(runs, data):
-    _check_side_cameras(runs / "default", data["sides"], TrainConfig())
-    _check_side_cameras(runs / "off", data["sides"], TrainConfig(side_cameras_deg=0))
+    nvidia = ModelConfig(model="nvidia")
+    _check_reusable(runs / "default", data["sides"], nvidia, TrainConfig())
+    _check_reusable(runs / "off", data["sides"], nvidia, TrainConfig(side_cameras_deg=0))
     with pytest.raises(BadInputError, match="side cameras 2 deg, asked 0"):
-        _check_side_cameras(runs / "default", data["sides"], TrainConfig(side_cameras_deg=0))
+        _check_reusable(runs / "default", data["sides"], nvidia, TrainConfig(side_cameras_deg=0))
 
 
 def test_run_from_before_side_cameras_resumes_without_them(data, tmp_path):

@@ -58,6 +58,13 @@ def ablate_cmd(
             "0 disables).",
         ),
     ] = None,
+    flow_raw: Annotated[
+        bool,
+        typer.Option(
+            "--flow-raw",
+            help="ATN rows get the paper's raw flow, not median-subtracted (see train --help).",
+        ),
+    ] = False,
     workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
 ) -> None:
@@ -97,6 +104,7 @@ def ablate_cmd(
             },
             closed_loop_km=closed_loop_km,
             eval_workers=workers,
+            flow_stabilise=not flow_raw,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

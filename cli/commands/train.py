@@ -27,6 +27,14 @@ def train_cmd(
     flow: Annotated[
         str, typer.Option("--flow", help="dis (OpenCV, from the reader) | learned (FlowNetS).")
     ] = "dis",
+    flow_stabilise: Annotated[
+        bool,
+        typer.Option(
+            "--flow-stabilise/--flow-raw",
+            help="Subtract each flow map's median (the car's own turning) before the CNN, so "
+            "the model cannot copy the turn it is in; --flow-raw is the paper's flow.",
+        ),
+    ] = True,
     no_seg: Annotated[bool, typer.Option("--no-seg", help="ATN without segmentation.")] = False,
     no_lstm: Annotated[bool, typer.Option("--no-lstm", help="ATN without the LSTM.")] = False,
     no_flow: Annotated[bool, typer.Option("--no-flow", help="ATN without optical flow.")] = False,
@@ -104,6 +112,7 @@ def train_cmd(
             seg=not no_seg,
             lstm=not no_lstm,
             flow="none" if no_flow else flow,
+            flow_stabilise=flow_stabilise,
             kinematics=not no_kinematics,
             backbone=backbone,
             window=window,
