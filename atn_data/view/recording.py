@@ -189,21 +189,29 @@ class _RecordingLogger:
         return handle
 
     def log(self, reader: RecordingReader, topics: list[str], label: str) -> None:
+        """Log `topics` inside the clip's window; the bar counts camera frames, or messages
+        for a file without a camera (a predictions sidecar)."""
         lo, hi = self.index.window
-        total = self._frames_in_window(reader) if self.front in topics else 0
+        by_frames = self.front in topics
+        total = (
+            self._frames_in_window(reader)
+            if by_frames
+            else sum(reader.message_count(t) for t in topics)
+        )
         advance = self.ctx.advance(label, total)
-        reported = 0
+        reported = done = 0
         try:
             for msg in reader.messages(topics, start_ns=lo, end_ns=hi):
                 self.handlers[msg.topic](msg.topic, msg.log_time_ns, msg.value)
-                if self.frames - reported >= 64:
-                    advance(self.frames - reported)
-                    reported = self.frames
+                done = self.frames if by_frames else done + 1
+                if done - reported >= 64:
+                    advance(done - reported)
+                    reported = done
             self._drain(keep=0)
         finally:
             if self.pool is not None:
                 self.pool.shutdown(wait=True, cancel_futures=True)
-        advance(self.frames - reported)
+        advance(done - reported)
 
     def _frames_in_window(self, reader: RecordingReader) -> int:
         """Camera frames of this file inside the window (for the progress bar)."""
