@@ -11,7 +11,6 @@ continues where it stopped.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -106,17 +105,20 @@ def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConf
             f"trained with side cameras {stored:g} deg, asked {asked:g}: pick another --out "
             "or pass --side-cameras to match",
         )
-    stored_model = model_config_of_run(config["model"])
-    if model.flow != "none" and stored_model.flow_stabilise != model.flow_stabilise:
-        had, want = (
-            "stabilised" if v else "raw"
-            for v in (stored_model.flow_stabilise, model.flow_stabilise)
-        )
+    had, want = _flow_kind(model_config_of_run(config["model"])), _flow_kind(model)
+    if want is not None and had != want:
         raise BadInputError(
             run,
             f"trained with {had} flow, asked {want}: pick another --out or pass "
             f"{'--flow-raw' if had == 'raw' else 'no --flow-raw'} to match",
         )
+
+
+def _flow_kind(model: ModelConfig) -> str | None:
+    """How an ATN's flow reaches its CNN: stabilised or raw; None without flow."""
+    if model.model != "atn" or model.flow == "none":
+        return None
+    return "stabilised" if model.flow_stabilise else "raw"
 
 
 def row_model(row: Row, acfg: AblateConfig) -> ModelConfig:
@@ -163,12 +165,7 @@ def _eval_row(
         workers=acfg.eval_workers,
         seed=acfg.train.seed,
     )
-    report = evaluate(run, shards, ecfg, out=path, track=track)
-    report["ablate_key"] = key
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(report, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-    return report
+    return evaluate(run, shards, ecfg, out=path, track=track, extra={"ablate_key": key})
 
 
 def _load_json(path: Path) -> dict[str, Any] | None:
@@ -213,9 +210,9 @@ def run_column(
         entry["pretrained"] = config.get("init", {}).get("pretrained", {}).get("source")
         entry["params"] = config.get("params")
         entry["side_cameras_deg"] = config.get("side_cameras", {}).get("deg", 0.0)
-        stored_model = model_config_of_run(config["model"])
-        if stored_model.flow != "none" and stored_model.model == "atn":
-            entry["flow"] = "stabilised" if stored_model.flow_stabilise else "raw"
+        flow = _flow_kind(model_config_of_run(config["model"]))
+        if flow is not None:
+            entry["flow"] = flow
         results[row.key] = entry
     return results
 

@@ -234,8 +234,10 @@ def evaluate(
     ecfg: EvalConfig,
     out: Path | None = None,
     track: Track = _no_track,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Score a run on a split of `shards`; writes the JSON report (default RUN/eval-SPLIT.json)."""
+    """Score a run on a split of `shards`; writes the JSON report (default RUN/eval-SPLIT.json)
+    with `extra`'s keys added (a caller's record of what produced it)."""
     from atn_model.policy import Policy
 
     run, shards = Path(run), Path(shards)
@@ -272,6 +274,6 @@ def evaluate(
         report["closed_loop_skipped"] = (
             f"the model predicts {cfg.steering_frame} angles; the simulator steers road wheels"
         )
-    report = _finite(report)
+    report = _finite({**report, **(extra or {})})
     write_json(out or run / f"eval-{ecfg.split}.json", report)
     return report
