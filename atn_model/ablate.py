@@ -19,6 +19,7 @@ from typing import Any
 from atn_data.errors import BadInputError
 from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
+from atn_model import reproducibility
 from atn_model.config import ModelConfig, TrainConfig, model_config_of_run
 from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate
 from atn_model.train import Track, _no_track, side_cameras, train
@@ -296,6 +297,8 @@ def markdown(table: dict[str, Any]) -> str:
         )
     for line in table.get("order", []):
         notes.append(line)
+    m = reproducibility.machine()
+    notes.append(f"Made on {m['processor']} with torch {m['torch']}: {reproducibility.NOTE}.")
     return "\n".join(lines + notes) + "\n"
 
 

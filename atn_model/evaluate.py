@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -22,7 +22,7 @@ from torch import nn
 from atn_data.errors import BadInputError, EmptyRecordingError
 from atn_data.layout import Provenance, RecordingWriter
 from atn_data.windows import WindowDataset
-from atn_model import metrics
+from atn_model import metrics, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
 from atn_model.config import ModelConfig
 from atn_model.policy import Stepper
@@ -201,6 +201,27 @@ def recorded_report(preds: Predictions, ecfg: EvalConfig) -> dict[str, Any]:
     return {"overall": overall.to_dict(), "per_clip": per_clip}
 
 
+def train_mean_steering_deg(shards: Path) -> float | None:
+    """Mean human steering of the shards' train split (None without one)."""
+    import polars as pl
+
+    from atn_data.curate.manifest import read_manifest
+
+    col = read_manifest(shards).filter(pl.col("split") == "train")["steering_deg"].drop_nulls()
+    return float(col.mean()) if col.len() else None
+
+
+def constant_report(preds: Predictions, shards: Path, ecfg: EvalConfig) -> dict[str, Any] | None:
+    """The same frames scored for a constant predictor, the train split's mean steering: the
+    floor every model must clear (a collapsed model scores about this)."""
+    mean = train_mean_steering_deg(shards)
+    if mean is None:
+        return None
+    flat = [replace(s, pred=np.full_like(s.pred, mean)) for s in preds.stretches]
+    scored = metrics.recorded_metrics(flat, ecfg.failure_run, ecfg.failure_deviation_deg)
+    return {"steering_deg": mean, **scored.to_dict()}
+
+
 def model_id_of(run: Path, config: dict[str, Any]) -> str:
     sha = next(iter(config.get("weights", {}).values()), "")
     return f"{Path(run).name}@{sha[:12]}"
@@ -260,6 +281,8 @@ def evaluate(
             f"{ecfg.failure_deviation_deg} deg from the human (one per full run of that length)",
         },
         "recorded": recorded_report(preds, ecfg),
+        "constant_predictor": constant_report(preds, shards, ecfg),
+        "reproducibility": reproducibility.machine(),
     }
     model_id = model_id_of(run, config)
     if ecfg.log_predictions:

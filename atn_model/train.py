@@ -28,7 +28,7 @@ from atn_data.curate.manifest import read_manifest
 from atn_data.errors import BadInputError, EmptyRecordingError
 from atn_data.windows import WindowDataset, known_side_offset_m
 from atn_model import checkpoint as ckpt
-from atn_model import preprocess
+from atn_model import preprocess, reproducibility
 from atn_model.atn import build_model
 from atn_model.backbones import count_params
 from atn_model.config import (
@@ -498,6 +498,7 @@ def _run_config(
             "clips": sorted(set(ds.clips)),
         },
         "weights": {},
+        "reproducibility": reproducibility.machine(),
         **extra,
     }
 

@@ -13,10 +13,11 @@ from atn_data.layout import CAMERA_FRONT, KINEMATICS, LABELS, STEERING
 from atn_data.reader import RecordingReader
 from atn_sim.record_udacity import drive
 from atn_sim.sample import DEFAULT_MINUTES, plan_sample
+from tests.fixtures.seeds import seed
 
 
 def test_plan_has_six_drivers_twice_on_desert_two_test_drives_and_comma_clips():
-    plan = plan_sample(DEFAULT_MINUTES, seed=0)
+    plan = plan_sample(DEFAULT_MINUTES, seed=seed(0))
     names = [c.name for c in plan.udacity]
     assert names[:2] == ["desert-driver1-lap1", "desert-driver1-lap2"]
     assert sum(n.startswith("desert-driver") for n in names) == 12
@@ -30,17 +31,17 @@ def test_plan_has_six_drivers_twice_on_desert_two_test_drives_and_comma_clips():
     desert_rows = sum(c.duration_s for c in plan.udacity if c.track == "desert") * 14
     assert desert_rows > 3000 and sum(c.duration_s for c in plan.comma) * 20 > 3000
     # --minutes scales every clip; the same seed plans the same sample.
-    half = plan_sample(DEFAULT_MINUTES / 2, seed=0)
+    half = plan_sample(DEFAULT_MINUTES / 2, seed=seed(0))
     assert half.udacity[0].duration_s == pytest.approx(plan.udacity[0].duration_s / 2)
-    assert plan_sample(DEFAULT_MINUTES, seed=0) == plan
-    assert plan_sample(DEFAULT_MINUTES, seed=1) != plan
+    assert plan_sample(DEFAULT_MINUTES, seed=seed(0)) == plan
+    assert plan_sample(DEFAULT_MINUTES, seed=seed(1)) != plan
 
 
 def test_default_desert_laps_cover_bends_with_sharp_turns_and_recoveries():
     """What the training laps hold (driven exactly as recorded, without rendering): several
     bends each, a few percent of frames past the paper's 5 degree upsampling threshold and
     some past 10, and drifts off the lane centre with the way back."""
-    plan = plan_sample(DEFAULT_MINUTES, seed=0)
+    plan = plan_sample(DEFAULT_MINUTES, seed=seed(0))
     steer = []
     for clip in (c for c in plan.udacity if c.track == "desert"):
         pairs = list(drive(clip))

@@ -22,12 +22,15 @@ from atn_model.config import ModelConfig, TrainConfig, to_dict
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, UnityClient
 from atn_sim.udacity.protocol import URL_PATH
+from tests.fixtures.seeds import seed
+
+pytestmark = pytest.mark.slow
 
 
 def write_run(run: Path, cfg: ModelConfig) -> Path:
     """A run folder of freshly initialised weights: what `atn-data train` leaves, untrained."""
     run.mkdir(parents=True)
-    torch.manual_seed(0)
+    torch.manual_seed(seed(0))
     model = build_model(cfg)
     sha = ckpt.save_tensors(run / ckpt.MODEL, model.state_dict())
     ckpt.write_json(
@@ -75,7 +78,7 @@ def test_drive_serves_the_simulator_and_records(nvidia_run, tmp_path):
             assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < end, "drive did not start listening"
             time.sleep(0.1)
-        sim = Simulation(track="suburb", seed=1, traffic=False)
+        sim = Simulation(track="suburb", seed=seed(1), traffic=False)
         url = f"ws://127.0.0.1:{port}{URL_PATH}"
         report = UnityClient(SimCar(sim), url, culture="fr-FR").run(frames=30)
         assert report.stalled is None and len(report.steers) == 30

@@ -24,13 +24,14 @@ from atn_model.backbones import (
 )
 from atn_model.config import ModelConfig
 from atn_model.nvidia import PilotNet
+from tests.fixtures.seeds import seed
 
 B = 2
 
 
-def batch(cfg: ModelConfig, b: int = B, seed: int = 0) -> dict[str, torch.Tensor]:
+def batch(cfg: ModelConfig, b: int = B, base: int = 0) -> dict[str, torch.Tensor]:
     """A collated window-reader batch (docs/interfaces.md), random content."""
-    g = torch.Generator().manual_seed(seed)
+    g = torch.Generator().manual_seed(seed(base))
     w = cfg.data_window
     return {
         "frames": torch.randint(0, 256, (b, w, 160, 320, 3), generator=g, dtype=torch.uint8),
@@ -153,7 +154,7 @@ def test_torchvision_names_and_sizes():
 
 def _imagenet_resnet18(path) -> dict[str, torch.Tensor]:
     """A stand-in for torchvision's resnet18 ImageNet file: every key and shape, fc included."""
-    torch.manual_seed(1)
+    torch.manual_seed(seed(1))
     sd = resnet18_features().state_dict()
     sd["fc.weight"] = torch.randn(1000, 512)
     sd["fc.bias"] = torch.randn(1000)
@@ -180,7 +181,7 @@ def test_pretrained_resnet_loads_matching_subset_and_adapts_first_conv(tmp_path)
 
 
 def test_pretrained_vgg_keys_load(tmp_path):
-    torch.manual_seed(2)
+    torch.manual_seed(seed(2))
     full = VGGBackbone(3, VGG_CFGS["D"]).state_dict()
     save_file({k: v.contiguous() for k, v in full.items()}, str(tmp_path / "vgg16_bn.safetensors"))
     net = ATN(ModelConfig(backbone="vgg"))

@@ -11,11 +11,20 @@ import cv2
 import numpy as np
 import polars as pl
 import pytest
-from test_curate_support import H, Phase, W, label_png, source_images, write_comma, write_udacity
 
 from atn_data.augment import TrainAugment, brightness, crop, hflip
 from atn_data.curate import CurateConfig, curate
 from atn_data.windows import KINEMATICS_INPUTS, WindowDataset
+from tests.fixtures.recordings import (
+    H,
+    Phase,
+    W,
+    label_png,
+    source_images,
+    write_comma,
+    write_udacity,
+)
+from tests.fixtures.seeds import seed
 
 DESERT = "desert-driver1-lap1"
 
@@ -223,7 +232,7 @@ def test_crop_removes_sky_and_hood(udacity):
 
 def test_augment_hook_is_deterministic_per_epoch(udacity):
     aug = TrainAugment(flip_p=0.5, brightness_range=(0.5, 1.5))
-    ds = WindowDataset(udacity[0], "train", window=3, augment=aug, seed=1)
+    ds = WindowDataset(udacity[0], "train", window=3, augment=aug, seed=seed(1))
     a, b = ds[4], ds[4]
     assert np.array_equal(a["frames"], b["frames"])
     draws = set()

@@ -15,6 +15,7 @@ from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, UnityClient
 from atn_sim.udacity.protocol import URL_PATH
 from atn_sim.udacity.server import DriveConfig, DriveServer, Pilot
+from tests.fixtures.seeds import seed
 
 DT_S = 1 / 15
 
@@ -76,8 +77,9 @@ def url(srv: DriveServer) -> str:
     return f"ws://127.0.0.1:{srv.port}{URL_PATH}"
 
 
+@pytest.mark.slow
 def test_drives_the_builtin_simulator_through_the_server(serving, tmp_path):
-    sim = Simulation(track="suburb", seed=0, traffic=False)
+    sim = Simulation(track="suburb", seed=seed(0), traffic=False)
     policy = LaneFollower(sim.render("center"))
     recorders = []
 
@@ -151,7 +153,7 @@ class DotPilot(Pilot):
 
 
 def test_numbers_instead_of_strings_stall_the_car(serving):
-    sim = Simulation(track="suburb", seed=0, traffic=False)
+    sim = Simulation(track="suburb", seed=seed(0), traffic=False)
     srv = serving(lambda: NumericPilot(LaneFollower(sim.render("center"))))
     report = UnityClient(SimCar(sim, DT_S), url(srv), stall_timeout_s=1.0).run(frames=20)
     assert report.steers == [] and report.stalled and "no answer" in report.stalled
@@ -160,18 +162,18 @@ def test_numbers_instead_of_strings_stall_the_car(serving):
 
 def test_dot_decimals_reach_a_german_client_as_thousands(serving):
     """Why the server answers in the client's locale: a de-DE client reads "0.25" as 25."""
-    sim = Simulation(track="suburb", seed=0, traffic=False)
+    sim = Simulation(track="suburb", seed=seed(0), traffic=False)
     srv = serving(lambda: DotPilot(lambda rgb, kin: 6.25, DriveConfig(speed_mph=9.0)))
     report = UnityClient(SimCar(sim, DT_S), url(srv), culture="de-DE").run(frames=4)
     assert [s for s, _ in report.steers] == [250000.0] * 4  # "0.250000" read as 250000
     srv2 = serving(lambda: Pilot(lambda rgb, kin: 6.25, DriveConfig(speed_mph=9.0)))
-    sim2 = Simulation(track="suburb", seed=0, traffic=False)
+    sim2 = Simulation(track="suburb", seed=seed(0), traffic=False)
     report = UnityClient(SimCar(sim2, DT_S), url(srv2), culture="de-DE").run(frames=4)
     assert [s for s, _ in report.steers] == [0.25] * 4
 
 
 def test_simulate_connect_cli(serving, run_cli):
-    sim = Simulation(track="suburb", seed=0, traffic=False)
+    sim = Simulation(track="suburb", seed=seed(0), traffic=False)
     srv = serving(lambda: Pilot(LaneFollower(sim.render("center"))))
     res = run_cli(
         "--quiet", "simulate", "--connect", f"ws://127.0.0.1:{srv.port}", "--frames", "40"

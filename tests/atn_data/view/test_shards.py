@@ -9,12 +9,12 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from test_view_fixtures import Rrd, write_recording
 
 from atn_data.curate.config import CurateConfig
 from atn_data.curate.pipeline import curate
 from atn_data.view import ViewOptions, save_rrd
 from atn_data.view.blueprint import ClipLayout, default_timeline
+from tests.fixtures.views import Rrd, write_recording
 
 RERUN = Path(sys.executable).with_name("rerun")
 TRAIN_CLIP, TEST_CLIP = "desert-driver3-lap1", "suburb-test-1"

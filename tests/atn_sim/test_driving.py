@@ -10,6 +10,7 @@ import pytest
 from atn_sim import STYLES, Demonstrator, Simulation, run_closed_loop
 from atn_sim.track import KINDS, MPH
 from atn_sim.vehicle import MAX_STEER_DEG, WHEELBASE_M, Car
+from tests.fixtures.seeds import seed
 
 
 def test_bicycle_turns_on_the_circle_its_steering_gives():
@@ -27,7 +28,7 @@ def test_bicycle_turns_on_the_circle_its_steering_gives():
 
 
 def test_speed_is_capped_at_30_mph_on_the_paper_tracks():
-    sim = Simulation("desert", 0, start_speed_mps=0.0)
+    sim = Simulation("desert", seed(0), start_speed_mps=0.0)
     for _ in range(600):
         st = sim.step(0.0, 1.0, 0.1)
         if st.off_lane:
@@ -36,7 +37,7 @@ def test_speed_is_capped_at_30_mph_on_the_paper_tracks():
 
 
 def test_state_reports_offset_heading_and_kinematics_with_schema_names():
-    sim = Simulation("suburb", 0, start_s=50.0)
+    sim = Simulation("suburb", seed(0), start_s=50.0)
     for _ in range(10):
         sim.step(2.0, sim.cruise_throttle(), 0.1)
     st = sim.state
@@ -48,7 +49,7 @@ def test_state_reports_offset_heading_and_kinematics_with_schema_names():
 
 
 def test_a_violation_counts_once_and_resets_onto_the_lane_centre_further_on():
-    sim = Simulation("desert", 0, start_s=100.0)
+    sim = Simulation("desert", seed(0), start_s=100.0)
     s0 = sim.state.s_m
     hits = []
     for _ in range(60):
@@ -62,10 +63,11 @@ def test_a_violation_counts_once_and_resets_onto_the_lane_centre_further_on():
     assert st.s_m > s0 + sim.reset_gap_m
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track", KINDS)
 def test_the_demonstrator_drives_10_km_of_every_track_without_a_failure(track):
-    sim = Simulation(track, 0, length_m=11000)
-    driver = Demonstrator("smooth", seed=0)
+    sim = Simulation(track, seed(0), length_m=11000)
+    driver = Demonstrator("smooth", seed=seed(0))
     curb = []
     while sim.distance_m < 10000:
         steer, pedal = driver.act(sim, 0.05)
@@ -74,12 +76,13 @@ def test_the_demonstrator_drives_10_km_of_every_track_without_a_failure(track):
     assert np.std(curb) > 0.05  # it is not a rail: it wanders like a person
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track", ["desert", "suburb", "mountain"])
 def test_every_style_drifts_and_recovers_inside_the_lane(track):
     """Drift episodes end well inside the lane for all six drivers, keyboard ones too."""
     for style in STYLES:
-        sim = Simulation(track, 1, length_m=4500, traffic=False)
-        d = Demonstrator(style, seed=1)
+        sim = Simulation(track, seed(1), length_m=4500, traffic=False)
+        d = Demonstrator(style, seed=seed(1))
         worst, drifts, mode = 0.0, 0, 0
         while sim.distance_m < 4000:
             steer, pedal = d.act(sim, 0.05)
@@ -94,8 +97,8 @@ def test_every_style_drifts_and_recovers_inside_the_lane(track):
 def test_six_styles_drive_differently():
     stats = {}
     for style in STYLES:
-        sim = Simulation("desert", 0, start_s=200.0)
-        d = Demonstrator(style, seed=0)
+        sim = Simulation("desert", seed(0), start_s=200.0)
+        d = Demonstrator(style, seed=seed(0))
         steer, speed = [], []
         for _ in range(400):
             s, p = d.act(sim, 0.05)
@@ -131,14 +134,15 @@ def _episodes(curb: np.ndarray, past_m: float) -> list[tuple[int, int]]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("style", ["smooth", "keyboard"])
 def test_drivers_drift_off_the_centre_and_steer_clearly_back(style):
     """Recovery data: now and then the offset grows well past the driver's own wander
     (inattention), then the driver steers towards the centre, beyond what the bend needs,
     and gets back."""
     dt = 0.02
-    sim = Simulation("desert", 0, length_m=4000, traffic=False)
-    d = Demonstrator(style, seed=0)
+    sim = Simulation("desert", seed(0), length_m=4000, traffic=False)
+    d = Demonstrator(style, seed=seed(0))
     curb, extra = [], []  # offset; steering beyond the bend's own (positive right)
     for _ in range(int(180 / dt)):
         s, p = d.act(sim, dt)
@@ -168,9 +172,10 @@ def _zero(frame, kinematics):
     return 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track", ["suburb", "mountain"])
 def test_a_zero_steering_policy_fails_often_on_curved_tracks(track):
-    res = run_closed_loop(_zero, track, distance_km=0.8, seed=0)
+    res = run_closed_loop(_zero, track, distance_km=0.8, seed=seed(0))
     assert res.complete and res.distance_m >= 800
     assert res.failures_per_10km > 20
     assert len(res.failure_s_m) == res.failures
@@ -191,10 +196,11 @@ class _Follow:
         return -3.0 * kin["curb_distance_m"] - 1.5 * kin["heading_deg"]
 
 
+@pytest.mark.slow
 def test_closed_loop_is_deterministic_and_its_control_rate_configurable():
-    a = run_closed_loop(_Follow(), "suburb", 0.3, seed=3, control_hz=10)
-    b = run_closed_loop(_Follow(), "suburb", 0.3, seed=3, control_hz=10)
-    c = run_closed_loop(_Follow(), "suburb", 0.3, seed=3, control_hz=15)
+    a = run_closed_loop(_Follow(), "suburb", 0.3, seed=seed(3), control_hz=10)
+    b = run_closed_loop(_Follow(), "suburb", 0.3, seed=seed(3), control_hz=10)
+    c = run_closed_loop(_Follow(), "suburb", 0.3, seed=seed(3), control_hz=15)
     assert np.array_equal(a.steering_deg, b.steering_deg) and a.failures == b.failures
     assert np.allclose(np.diff(a.time_s), 0.1) and np.allclose(np.diff(c.time_s), 1 / 15)
     assert c.steps > 1.4 * a.steps
@@ -203,4 +209,4 @@ def test_closed_loop_is_deterministic_and_its_control_rate_configurable():
 
 def test_closed_loop_rejects_a_non_finite_command():
     with pytest.raises(ValueError, match="non-finite"):
-        run_closed_loop(lambda f, k: float("nan"), "desert", 0.05, seed=0)
+        run_closed_loop(lambda f, k: float("nan"), "desert", 0.05, seed=seed(0))

@@ -13,19 +13,20 @@ from atn_sim import Simulation, make_track
 from atn_sim import scenery as scn
 from atn_sim.palette import colour_lut, material_ids
 from atn_sim.track import KINDS
+from tests.fixtures.seeds import seed
 
 CLS = {c.name: c.id for c in schemas.seg_classes()}
 
 
 @pytest.fixture(scope="module")
 def tracks():
-    return {k: make_track(k, 0) for k in KINDS}
+    return {k: make_track(k, seed(0)) for k in KINDS}
 
 
 def test_same_seed_same_track_and_longer_roads_keep_their_prefix(tracks):
-    again = make_track("mountain", 0)
-    longer = make_track("mountain", 0, length_m=9000)
-    other = make_track("mountain", 1)
+    again = make_track("mountain", seed(0))
+    longer = make_track("mountain", seed(0), length_m=9000)
+    other = make_track("mountain", seed(1))
     t = tracks["mountain"]
     assert np.array_equal(t.x, again.x) and np.array_equal(t.z, again.z)
     n = len(t.s) - 200  # the grade smoothing may differ over the last metres only
@@ -84,7 +85,7 @@ def test_desert_is_mostly_gentle_with_a_few_tight_bends_taken_slower(tracks):
 
 def test_material_tables_fit_in_eight_bits_and_map_to_schema_classes():
     assert len(material_ids()) <= 256
-    sim = Simulation("suburb", 0)
+    sim = Simulation("suburb", seed(0))
     lut = sim.renderer().class_lut
     assert set(np.unique(lut[: len(material_ids())])) <= set(CLS.values())
     assert colour_lut("desert_noon").shape == (256, 1, 3)
@@ -95,7 +96,7 @@ def frames():
     """RGB + labels of a few fixed places on each track."""
     out = {}
     for kind, s0 in (("desert", 300), ("suburb", 400), ("mountain", 500), ("highway", 900)):
-        sim = Simulation(kind, 0, start_s=s0)
+        sim = Simulation(kind, seed(0), start_s=s0)
         cam = "comma" if kind == "highway" else "center"
         out[kind] = (sim.render(cam), sim.render_labels(cam), sim)
     return out
@@ -104,7 +105,9 @@ def frames():
 def test_same_seed_gives_identical_frames_and_labels(frames):
     for kind, (rgb, lab, _sim) in frames.items():
         sim = Simulation(
-            kind, 0, start_s={"desert": 300, "suburb": 400, "mountain": 500, "highway": 900}[kind]
+            kind,
+            seed(0),
+            start_s={"desert": 300, "suburb": 400, "mountain": 500, "highway": 900}[kind],
         )
         cam = "comma" if kind == "highway" else "center"
         assert rgb.dtype == np.uint8 and rgb.shape == (160, 320, 3)
@@ -164,11 +167,11 @@ def _road_centroid(lab: np.ndarray, rows: slice) -> float:
 
 def test_bends_show_in_the_frame():
     """Approaching a right bend the far road lies right of the near road, and vice versa."""
-    t = make_track("suburb", 0)
+    t = make_track("suburb", seed(0))
     for sign in (1, -1):
         peak = int(np.argmax(sign * t.kappa))
         begin = int(np.flatnonzero(sign * t.kappa[:peak] <= 0)[-1])  # where the clothoid starts
-        sim = Simulation("suburb", 0, start_s=float(begin - 5), traffic=False)
+        sim = Simulation("suburb", seed(0), start_s=float(begin - 5), traffic=False)
         lab = sim.render_labels()
         near, far = _road_centroid(lab, slice(120, 140)), _road_centroid(lab, slice(65, 72))
         assert (far - near) * sign > 15, (begin, near, far)
@@ -183,8 +186,8 @@ def test_side_cameras_are_offset_sideways(frames):
 
 
 def test_night_is_dark_and_a_jam_is_full_of_cars():
-    day = Simulation("highway", 0, start_s=900)
-    night = Simulation("highway", 0, start_s=900, night=True)
+    day = Simulation("highway", seed(0), start_s=900)
+    night = Simulation("highway", seed(0), start_s=900, night=True)
     assert night.render("comma").mean() < 0.5 * day.render("comma").mean()
     day.traffic.jam = True
     day.car.speed_mps = 2.0

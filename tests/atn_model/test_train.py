@@ -1,7 +1,9 @@
 """Training, checkpoints, evaluation, the policy and the CLI on tiny curated shards made by code
-(tests/test_train_support.py): loss falls, runs resume to the same bytes, tampered weights are
-refused, evaluation streams the model's own predictions exactly as the policy does, predictions
-go back as /model/steering sidecars, and a two-process torchrun job trains with DDP (gloo)."""
+(tests/fixtures/training.py). What is asserted holds on any CPU and seed: the full ATN overfits
+one batch, trained models beat the constant predictor by a clear factor, runs resume to the same
+bytes, tampered weights are refused, evaluation streams the model's own predictions exactly as
+the policy does, predictions go back as /model/steering sidecars, and a two-process torchrun job
+trains with DDP (gloo). No test follows the exact path of a short, noisy training run."""
 
 from __future__ import annotations
 
@@ -16,46 +18,39 @@ import numpy as np
 import pytest
 import torch
 from rerun.chunk import RrdReader
-from test_train_support import comma_shards, sim_shards
 
 from atn_data.errors import BadCheckpointError
 from atn_data.layout import MODEL_STEERING
 from atn_data.reader import RecordingReader
 from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
+from atn_model.atn import build_model
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.evaluate import EvalConfig, evaluate, predict_recorded
 from atn_model.policy import Policy
-from atn_model.train import train
+from atn_model.train import losses, open_split, train
+from tests.fixtures.seeds import seed
 
-TINY = {"batch_size": 8, "samples_per_epoch": 32, "rrd_frames": 2}
+pytestmark = pytest.mark.slow
 
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("train-data")
-    return {"sim": sim_shards(root, seconds=8.0), "comma": comma_shards(root, seconds=6.0)}
+TINY = {"batch_size": 8, "samples_per_epoch": 32, "rrd_frames": 2, "seed": seed(0)}
 
 
 @pytest.fixture(scope="module")
-def atn_run(data, tmp_path_factory):
-    """The full ATN (segmentation, DIS flow, LSTM, kinematics), three short epochs."""
-    run = tmp_path_factory.mktemp("runs") / "atn"
-    tcfg = TrainConfig(epochs=3, **{**TINY, "samples_per_epoch": 64})
-    result = train(data["sim"], run, ModelConfig(), tcfg)
-    return run, result
+def data(train_data):
+    return train_data
 
 
 def _digest(folder: Path) -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
 
 
-def test_loss_falls_and_run_folder_is_complete(atn_run):
-    run, result = atn_run
-    steer = [r["train_steer_loss"] for r in result.history]
-    seg = [r["train_seg_loss"] for r in result.history]
-    assert steer[-1] < 0.5 * steer[0] and seg[-1] < seg[0]
-    assert result.history[-1]["val_rmse_deg"] < result.history[0]["val_rmse_deg"]
+def test_run_folder_is_complete(atn_run):
+    run, result = atn_run.run, atn_run.result
+    assert len(result.history) == 3
+    assert all(
+        np.isfinite(r["train_loss"]) and np.isfinite(r["val_rmse_deg"]) for r in result.history
+    )
     for name in ("config.json", "model.safetensors", "last.safetensors", "metrics.json"):
         assert (run / name).exists()
     entities = {c.entity_path for c in RrdReader(run / "train.rrd").stream()}
@@ -69,10 +64,64 @@ def test_loss_falls_and_run_folder_is_complete(atn_run):
     assert cfg["weights"]["model.safetensors"] == ckpt.sha256_bytes(
         (run / "model.safetensors").read_bytes()
     )
+    assert "same processor and torch build" in cfg["reproducibility"]["note"]
+    assert cfg["reproducibility"]["torch"] == torch.__version__
+
+
+def test_the_trained_atn_beats_the_constant_predictor(atn_run, tmp_path):
+    """Three short epochs on a road whose position in the frame gives the angle: a model that
+    learnt nothing scores the constant predictor's RMSE; this one scores well under half."""
+    steer = [r["train_steer_loss"] for r in atn_run.result.history]
+    assert steer[-1] < 0.5 * steer[0]
+    report = evaluate(
+        atn_run.run,
+        atn_run.shards,
+        EvalConfig(closed_loop=False, log_predictions=False),
+        out=tmp_path / "eval.json",
+    )
+    constant = report["constant_predictor"]
+    assert constant["rmse_deg"] > 3.0  # the test drive really steers
+    assert report["recorded"]["overall"]["rmse_deg"] < 0.5 * constant["rmse_deg"]
+
+
+def test_pilotnet_beats_the_constant_predictor(data, tmp_path):
+    run = tmp_path / "pilotnet"
+    tcfg = TrainConfig(epochs=4, batch_size=16, samples_per_epoch=256, rrd_frames=0, seed=seed(0))
+    train(data["sim"], run, ModelConfig(model="nvidia"), tcfg)
+    report = evaluate(run, data["sim"], EvalConfig(closed_loop=False, log_predictions=False))
+    constant = report["constant_predictor"]
+    assert report["recorded"]["overall"]["rmse_deg"] < 0.5 * constant["rmse_deg"]
+
+
+def test_the_full_atn_overfits_one_batch(data):
+    """Segmentation, DIS flow, LSTM and kinematics together fit 8 windows: the steering loss
+    falls to a small fraction of its start, segmentation's too, and the predictions follow the
+    labels they saw. (A broken gradient path or a label misaligned with its frame fails this.)"""
+    torch.manual_seed(seed(0))
+    mcfg, tcfg = ModelConfig(), TrainConfig(seed=seed(0), device="cpu")
+    ds = open_split(data["sim"], "train", mcfg, tcfg, augment=False)
+    pick = np.random.default_rng(seed(0)).choice(len(ds), 8, replace=False).tolist()
+    batch = {k: torch.as_tensor(v) for k, v in ds[pick].items()}
+    model = build_model(mcfg)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    history = []
+    for _ in range(40):
+        parts = losses(model(batch, rollout=True), batch, mcfg, tcfg)
+        opt.zero_grad()
+        parts["loss"].backward()
+        opt.step()
+        history.append((float(parts["steer"].detach()), float(parts["seg"].detach())))
+    assert history[-1][0] < 0.2 * history[0][0]
+    assert history[-1][1] < 0.5 * history[0][1]
+    model.eval()
+    with torch.no_grad():
+        pred = model(batch, rollout=True)["steering"][:, -1].numpy()
+    human = batch["steering"][:, -1].numpy()
+    assert np.corrcoef(pred, human)[0, 1] > 0.9
 
 
 def test_checkpoint_round_trip(atn_run):
-    run, _ = atn_run
+    run = atn_run.run
     model, cfg, _ = ckpt.load_run_model(run)
     saved = ckpt.load_tensors(run / "model.safetensors", None)
     for k, v in model.state_dict().items():
@@ -82,7 +131,7 @@ def test_checkpoint_round_trip(atn_run):
 
 
 def test_tampered_and_pickled_weights_are_refused(atn_run, tmp_path, run_cli, data):
-    run, _ = atn_run
+    run = atn_run.run
     bad = tmp_path / "bad-run"
     bad.mkdir()
     (bad / "config.json").write_bytes((run / "config.json").read_bytes())
@@ -100,7 +149,7 @@ def test_tampered_and_pickled_weights_are_refused(atn_run, tmp_path, run_cli, da
 
 
 def test_evaluation_streams_like_the_policy_and_logs_predictions(atn_run, data):
-    run, _ = atn_run
+    run = atn_run.run
     shard_digest = _digest(data["sim"])
     report = evaluate(run, data["sim"], EvalConfig(closed_loop=False))
     assert _digest(data["sim"]) == shard_digest  # inputs untouched

@@ -10,10 +10,10 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from test_view_fixtures import Rrd, write_recording
 
 from atn_data.view import SERVE, ViewSession, view
 from atn_data.view.sinks import free_port
+from tests.fixtures.views import Rrd, write_recording
 
 CLIP = "suburb-test-1"
 

@@ -6,13 +6,13 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_view_fixtures import Rrd, model_deg, steering_deg, write_predictions, write_recording
 
 from atn_data.curate.config import CurateConfig
 from atn_data.curate.pipeline import curate
 from atn_data.view import save_results, save_rrd
 from atn_data.view.entities import model_steering
 from atn_data.view.run import curve_group
+from tests.fixtures.views import Rrd, model_deg, steering_deg, write_predictions, write_recording
 
 CLIP = "mountain-test-1"
 MODEL = "pilotnet-1@0123456789ab"  # evaluate's model id: run name @ weights sha

@@ -7,12 +7,14 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_train_support import SIDE_OFFSET_M, comma_shards, sim_shards
 
 from atn_data.errors import BadInputError
 from atn_model.ablate import _check_reusable
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG, side_cameras, train
+from tests.fixtures.training import SIDE_OFFSET_M, comma_shards, sim_shards
+
+pytestmark = pytest.mark.slow
 
 TINY = {
     "batch_size": 8,

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from source_fixtures import COMMA_CLIP, write_comma_clip, write_udacity_recording
+from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
 
 RERUN = Path(sys.executable).parent / "rerun"
 

@@ -10,13 +10,6 @@ import os
 import numpy as np
 import polars as pl
 import pytest
-from test_curate_support import (
-    Phase,
-    source_images,
-    write_comma,
-    write_no_camera,
-    write_udacity,
-)
 
 from atn_data.curate import CurateConfig, curate, read_manifest
 from atn_data.curate import shards as shards_mod
@@ -25,6 +18,14 @@ from atn_data.errors import MixedSteeringFramesError, NoUsableInputError
 from atn_data.layout import CAMERA_FRONT, KINEMATICS, LABELS, STEERING
 from atn_data.offsets import message_locations
 from atn_data.reader import RecordingReader
+from tests.fixtures.recordings import (
+    Phase,
+    source_images,
+    write_comma,
+    write_no_camera,
+    write_udacity,
+)
+from tests.fixtures.seeds import seed
 
 CLIP_A = "2016-01-30--11-24-51"
 CLIP_B = "2016-02-02--10-16-58"
@@ -172,7 +173,7 @@ def test_split_by_clip_keeps_clips_whole(comma):
 
 def test_split_by_time_blocks(recs, tmp_path, monkeypatch):
     monkeypatch.setattr(split_mod, "TIME_BLOCK_S", 3.0)
-    cfg = CurateConfig(split_by="time", test_fraction=0.25, seed=3, shard_frames=1000)
+    cfg = CurateConfig(split_by="time", test_fraction=0.25, seed=seed(3), shard_frames=1000)
     curate([recs["a"], recs["b"]], tmp_path / "s", cfg)
     m = read_manifest(tmp_path / "s")
     test = m.filter(pl.col("split") == "test")
@@ -188,7 +189,7 @@ def test_split_by_time_blocks(recs, tmp_path, monkeypatch):
     # the same seed gives the same split; another seed another one
     curate([recs["a"], recs["b"]], tmp_path / "s2", cfg)
     assert read_manifest(tmp_path / "s2")["split"].to_list() == m["split"].to_list()
-    other = CurateConfig(split_by="time", test_fraction=0.25, seed=4, shard_frames=1000)
+    other = CurateConfig(split_by="time", test_fraction=0.25, seed=seed(4), shard_frames=1000)
     curate([recs["a"], recs["b"]], tmp_path / "s3", other)
     assert read_manifest(tmp_path / "s3")["split"].to_list() != m["split"].to_list()
 

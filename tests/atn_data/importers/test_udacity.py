@@ -5,7 +5,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from source_fixtures import write_udacity_recording
 
 from atn_data.errors import EmptyRecordingError
 from atn_data.importers import ImportOptions, discover, run_job
@@ -20,6 +19,7 @@ from atn_data.layout import (
     STEERING,
 )
 from atn_data.reader import RecordingReader
+from tests.fixtures.sources import write_udacity_recording
 
 
 def _import(folder, tmp_path):

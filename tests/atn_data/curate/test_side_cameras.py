@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 import polars as pl
 import pytest
-from test_curate_support import Phase, source_images, write_udacity
 
 from atn_data.curate import CurateConfig, curate, read_manifest
 from atn_data.curate.manifest import MANIFEST_NAME, OPTIONAL
@@ -27,6 +26,8 @@ from atn_data.windows import (
     WindowDataset,
     known_side_offset_m,
 )
+from tests.fixtures.recordings import Phase, source_images, write_udacity
+from tests.fixtures.seeds import seed
 
 D1, D2, SUBURB = "desert-driver1-lap1", "desert-driver2-lap1", "suburb-test-1"
 MISSING = 20  # frame of D1 recorded without side images
@@ -189,8 +190,8 @@ def test_only_windows_whose_frames_all_have_the_camera_use_it(shards):
 
 def test_draws_are_seeded_per_epoch_and_batches_match(shards):
     out, _ = shards
-    a = WindowDataset(out, window=3, side_cameras_deg=DEG, seed=1)
-    b = WindowDataset(out, window=3, side_cameras_deg=DEG, seed=1)
+    a = WindowDataset(out, window=3, side_cameras_deg=DEG, seed=seed(1))
+    b = WindowDataset(out, window=3, side_cameras_deg=DEG, seed=seed(1))
     assert np.array_equal(a.cameras(0), b.cameras(0))
     assert not np.array_equal(a.cameras(0), a.cameras(1))
     assert not np.array_equal(a.cameras(0), WindowDataset(out, side_cameras_deg=DEG).cameras(0))

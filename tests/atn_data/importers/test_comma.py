@@ -5,12 +5,12 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from source_fixtures import COMMA_CLIP, write_comma_clip
 
 from atn_data.errors import MissingSignalError, NotHDF5Error, TruncatedFileError
 from atn_data.importers import ImportOptions, discover, run_job
 from atn_data.layout import CAMERA_FRONT, CONTROLS, KINEMATICS, STEERING
 from atn_data.reader import RecordingReader
+from tests.fixtures.sources import COMMA_CLIP, write_comma_clip
 
 
 def _messages(path, topic):

@@ -15,6 +15,7 @@ from atn_model.ablate import ROWS, AblateConfig, _check_reusable, row_model
 from atn_model.atn import ATN
 from atn_model.config import ModelConfig, TrainConfig, model_config_of_run, to_dict
 from atn_model.preprocess import stabilise
+from tests.fixtures.seeds import seed
 
 
 def _radial(h: int = 33, w: int = 65) -> torch.Tensor:
@@ -35,7 +36,7 @@ def test_stabilise_removes_a_uniform_shift_and_keeps_parallax():
 def test_the_network_sees_the_turn_only_with_raw_flow(on):
     cfg = ModelConfig(seg=False, flow_stabilise=on)
     net = ATN(cfg).eval()
-    g = torch.Generator().manual_seed(0)
+    g = torch.Generator().manual_seed(seed(0))
     frames = torch.randint(0, 256, (2, 160, 320, 3), generator=g, dtype=torch.uint8)
     flow = torch.randn(2, 160, 320, 2, generator=g)
     turning = flow + torch.tensor([3.0, 0.0])  # the same scene while the car yaws
@@ -68,7 +69,7 @@ def _fake_run(path, model: ModelConfig) -> None:
 
 
 def test_ablate_reuses_a_row_only_with_the_same_flow(tmp_path):
-    from test_train_support import sim_shards
+    from tests.fixtures.training import sim_shards
 
     (tmp_path / "shards").mkdir()
     shards = sim_shards(tmp_path / "shards", seconds=2.0)

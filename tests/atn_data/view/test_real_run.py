@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_view_fixtures import Rrd, write_recording
 
 from atn_data.curate.config import CurateConfig
 from atn_data.curate.pipeline import curate
@@ -20,6 +19,9 @@ from atn_data.view.entities import model_steering
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.evaluate import EvalConfig, evaluate
 from atn_model.train import train
+from tests.fixtures.views import Rrd, write_recording
+
+pytestmark = pytest.mark.slow
 
 RERUN = Path(sys.executable).with_name("rerun")
 TEST_CLIP = "suburb-test-1"

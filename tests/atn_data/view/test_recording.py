@@ -8,7 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_view_fixtures import (
+
+import schemas
+from atn_data.view import ViewOptionError, ViewOptions, save_rrd
+from atn_data.view.flow import flow_to_rgb
+from tests.fixtures.views import (
     PERIOD_NS,
     Rrd,
     label_ids,
@@ -17,10 +21,6 @@ from test_view_fixtures import (
     write_predictions,
     write_recording,
 )
-
-import schemas
-from atn_data.view import ViewOptionError, ViewOptions, save_rrd
-from atn_data.view.flow import flow_to_rgb
 
 CLIP = "desert-driver3-lap1"
 ROOT = f"/{CLIP}"
