@@ -7,13 +7,23 @@ from typing import Annotated
 
 import typer
 
-from atn_model.ablate import ROW_KEYS, AblateConfig, ablate, column_of, markdown
 from atn_model.config import TrainConfig
 from cli.common import console, track
+
+# The rows' keys as atn_model.ablate.ROW_KEYS names them, written out so that `--help` need not
+# import torch (tests/cli/test_startup.py checks that the two agree).
+ROW_KEYS_HELP = "nvidia, no-seg, no-lstm, no-flow, no-kinematics, base, vgg, resnet"
 
 
 def _log(line: str) -> None:
     console.print(line, highlight=False, markup=False, soft_wrap=True)
+
+
+def _rows(value: str, every: tuple[str, ...]) -> tuple[str, ...]:
+    """--rows as row keys: "all" is every row, in the table's order."""
+    if value.strip() == "all":
+        return every
+    return tuple(r.strip() for r in value.split(",") if r.strip())
 
 
 def ablate_cmd(
@@ -35,8 +45,9 @@ def ablate_cmd(
     ] = None,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
     rows: Annotated[
-        str, typer.Option("--rows", help=f"Comma-separated subset of: {','.join(ROW_KEYS)}.")
-    ] = ",".join(ROW_KEYS),
+        str,
+        typer.Option("--rows", help=f"all, or a comma-separated subset of: {ROW_KEYS_HELP}."),
+    ] = "all",
     pretrained_vgg: Annotated[
         Path | None, typer.Option("--pretrained-vgg", help="ImageNet VGG16-BN (safetensors).")
     ] = None,
@@ -77,6 +88,8 @@ def ablate_cmd(
 
     Example: atn-data ablate --sim sim-shards --comma comma-shards --epochs 3 --out ablation
     """
+    from atn_model.ablate import ROW_KEYS, AblateConfig, ablate, column_of, markdown
+
     for s in shards or []:
         if column_of(s) == "sim":
             sim = sim or s
@@ -96,7 +109,7 @@ def ablate_cmd(
             sim=sim,
             comma=comma,
             out=out,
-            rows=tuple(r.strip() for r in rows.split(",") if r.strip()),
+            rows=_rows(rows, ROW_KEYS),
             train=tcfg,
             pretrained={
                 "vgg": str(pretrained_vgg) if pretrained_vgg else None,

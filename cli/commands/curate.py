@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.progress import Progress, TaskID
 
-from atn_data.curate import DEFAULT_TEST_FRACTION, CurateConfig, curate
+from atn_data.curate.config import DEFAULT_TEST_FRACTION, CurateConfig
 from atn_data.errors import NoUsableInputError
 from cli.common import BAD_INPUT, console, progress, report_error
 
@@ -88,6 +88,8 @@ def curate_cmd(
 
     Example: atn-data curate rec/ --out shards --min-speed 10 --test-clips 'suburb-*,mountain-*'
     """
+    from atn_data.curate import curate  # polars, OpenCV: only when curating
+
     try:
         cfg = CurateConfig(
             min_speed_mph=min_speed,

@@ -8,7 +8,6 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate
 from cli.common import console, track
 
 
@@ -18,6 +17,8 @@ def _fmt(v: Any, digits: int = 2) -> str:
 
 def show(report: dict[str, Any]) -> None:
     """The report as a table: overall and per clip, then the closed loop per track."""
+    from atn_model.evaluate import SIM_TRACKS
+
     table = Table(title=f"{report['model']} on {report['split']} ({report['steering_frame']} deg)")
     for col in ("clip", "frames", "RMSE deg", "MCE deg", "failures", "km", "fail/10km"):
         table.add_column(col, justify="right" if col != "clip" else "left")
@@ -91,6 +92,8 @@ def evaluate_cmd(
     Example: atn-data evaluate run shards --split test --closed-loop-km 2
     """
     import json
+
+    from atn_model.evaluate import EvalConfig, evaluate  # torch: only when evaluating
 
     ecfg = EvalConfig(
         split=split,

@@ -4,22 +4,16 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from atn_data.errors import AtnDataError
-from atn_data.importers import (
-    FORMATS,
-    ImportJob,
-    ImportOptions,
-    ImportResult,
-    discover_all,
-    job_size,
-    run_job,
-)
 from cli.common import BAD_INPUT, console, progress, report_error, warn
+
+if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when importing
+    from atn_data.importers import ImportJob, ImportResult
 
 
 def _summary(results: list[ImportResult]) -> None:
@@ -36,6 +30,8 @@ def _summary(results: list[ImportResult]) -> None:
 
 
 def _run_sequential(jobs: list[ImportJob], out: Path, options, overwrite: bool):
+    from atn_data.importers import job_size, run_job
+
     results, failed = [], False
     with progress() as bar:
         for job in jobs:
@@ -53,6 +49,8 @@ def _run_sequential(jobs: list[ImportJob], out: Path, options, overwrite: bool):
 
 
 def _run_parallel(jobs: list[ImportJob], out: Path, options, overwrite: bool, workers: int):
+    from atn_data.importers import run_job
+
     results, failed = [], False
     with progress() as bar, ProcessPoolExecutor(max_workers=workers) as pool:
         task = bar.add_task("clips", total=len(jobs))
@@ -96,6 +94,8 @@ def import_(
 
     Example: atn-data import comma_root/ udacity_runs/ --out recordings/ --workers 2
     """
+    from atn_data.importers import FORMATS, ImportOptions, discover_all
+
     if fmt not in FORMATS:
         raise typer.BadParameter(f"must be one of {', '.join(FORMATS)}", param_hint="--format")
     try:

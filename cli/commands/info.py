@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from atn_data.errors import AtnDataError, BadInputError
-from atn_data.info import RecordingInfo, recording_info
 from cli.common import BAD_INPUT, console, report_error
+
+if TYPE_CHECKING:  # numpy and the mcap reader: only when reading recordings
+    from atn_data.info import RecordingInfo
 
 
 def _recordings(path: Path) -> list[Path]:
@@ -59,6 +61,8 @@ def info(
 
     Example: atn-data info rec/ --json
     """
+    from atn_data.info import recording_info
+
     infos: list[RecordingInfo] = []
     failed = False
     for path in paths:

@@ -9,8 +9,11 @@ from typing import Annotated
 import typer
 
 from atn_data.errors import BadInputError
-from atn_sim.sample import DEFAULT_MINUTES
 from cli.common import console, progress
+
+# atn_sim.sample.DEFAULT_MINUTES, written out so that `--help` need not import the simulator
+# (numpy, OpenCV, h5py); tests/cli/test_startup.py checks that the two agree.
+DEFAULT_MINUTES = 12.0
 
 
 def sample(

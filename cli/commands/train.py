@@ -8,8 +8,11 @@ from typing import Annotated
 import typer
 
 from atn_model.config import ModelConfig, TrainConfig
-from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG, train
 from cli.common import console, track
+
+# atn_model.train.DEFAULT_SIDE_CAMERAS_DEG, written out so that `--help` need not import torch;
+# tests/cli/test_startup.py checks that the two agree.
+DEFAULT_SIDE_CAMERAS_DEG = 2.0
 
 
 def _log(line: str) -> None:
@@ -106,6 +109,8 @@ def train_cmd(
 
     Example: atn-data train shards --model atn --backbone resnet --no-flow --epochs 10 --out run
     """
+    from atn_model.train import train  # torch: only when training
+
     try:
         mcfg = ModelConfig(
             model=model,

@@ -10,7 +10,6 @@ import typer
 from rich.progress import Progress
 
 from atn_data.errors import AtnDataError, NoUsableInputError
-from atn_data.view import SAVE, SERVE, SPAWN, ViewOptions, ViewSession, view
 from cli.common import BAD_INPUT, console, progress, report_error
 
 
@@ -73,6 +72,8 @@ def view_cmd(
 
     Example: atn-data view rec/ --max-frames 500 --save rec.rrd
     """
+    from atn_data.view import SAVE, SERVE, SPAWN, ViewOptions, ViewSession, view  # rerun
+
     if save is not None and serve:
         report_error(AtnDataError("--save and --serve exclude each other"))
         raise typer.Exit(BAD_INPUT)
