@@ -21,8 +21,8 @@ from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
 from atn_model import reproducibility
 from atn_model.config import ModelConfig, TrainConfig, model_config_of_run
-from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate
-from atn_model.train import Track, _no_track, side_cameras, train
+from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate, evaluate_constant
+from atn_model.train import Track, _no_track, frame_rate_hz, side_cameras, train
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ ROWS = (
     Row("resnet", "ATN w/ Res", ModelConfig(backbone="resnet")),
 )
 ROW_KEYS = tuple(r.key for r in ROWS)
+# The floor of every column: the train split's mean steering, always the table's first row.
+CONSTANT_KEY, CONSTANT_NAME = "constant", "Constant (train mean)"
 
 # The paper's Table 1, for the comparison printed under ours: (rmse train, test), (mce train,
 # test), fails (desert, suburb, mountain) for the simulator; same with one fail value for Comma.
@@ -181,11 +183,54 @@ def _cell(report: dict[str, Any]) -> tuple[float | None, float | None, float | N
     return o["rmse_deg"], o["mce_deg"], o["failures_per_10km"]
 
 
+def _eval_constant(folder: Path, shards: Path, split: str, closed: bool, acfg: AblateConfig):
+    """The constant predictor's report on a split, reused while data and settings hold."""
+    path = folder / f"eval-{split}.json"
+    hz = frame_rate_hz(WindowDataset(shards, split="train", window=1)) or 10.0
+    key = {"split": split, "closed_loop": closed, "closed_loop_km": acfg.closed_loop_km}
+    key.update({"seed": acfg.train.seed, "shards": str(shards), "control_hz": hz})
+    previous = _load_json(path)
+    if previous is not None and previous.get("ablate_key") == key:
+        return previous
+    ecfg = EvalConfig(split=split, closed_loop=closed, closed_loop_km=acfg.closed_loop_km)
+    ecfg.seed = acfg.train.seed
+    report = evaluate_constant(shards, ecfg, hz)
+    report["ablate_key"] = key
+    folder.mkdir(parents=True, exist_ok=True)
+    ckpt.write_json(path, report)
+    return report
+
+
+def _entry(train_rep: dict[str, Any], test_rep: dict[str, Any], column: str) -> dict[str, Any]:
+    """A row's cells from its train and test evaluation reports."""
+    tr, te = _cell(train_rep), _cell(test_rep)
+    entry: dict[str, Any] = {
+        "rmse_deg": [tr[0], te[0]],
+        "mce_deg": [tr[1], te[1]],
+        "recorded_failures_per_10km": [tr[2], te[2]],
+        "steering_frame": test_rep["steering_frame"],
+    }
+    if column == "sim":
+        loop = test_rep.get("closed_loop") or {}
+        entry["closed_loop_failures_per_10km"] = [
+            (loop.get(t) or {}).get("failures_per_10km") for t in SIM_TRACKS
+        ]
+    return entry
+
+
 def run_column(
     column: str, shards: Path, acfg: AblateConfig, track: Track, log: Callable
 ) -> dict[str, dict[str, Any]]:
-    """Train and evaluate every selected row on one dataset."""
-    results = {}
+    """Train and evaluate every selected row on one dataset, after the constant predictor."""
+    folder = acfg.out / "runs" / column / CONSTANT_KEY
+    results = {
+        CONSTANT_KEY: _entry(
+            _eval_constant(folder, shards, "train", False, acfg),
+            _eval_constant(folder, shards, "test", column == "sim", acfg),
+            column,
+        )
+    }
+    results[CONSTANT_KEY]["steering_deg"] = _load_json(folder / "eval-test.json")["steering_deg"]
     for row in ROWS:
         if row.key not in acfg.rows:
             continue
@@ -193,20 +238,8 @@ def run_column(
         _train_row(row, shards, run, acfg, track, log)
         train_rep = _eval_row(run, shards, "train", False, acfg, track)
         test_rep = _eval_row(run, shards, "test", column == "sim", acfg, track)
-        tr, te = _cell(train_rep), _cell(test_rep)
-        entry: dict[str, Any] = {
-            "run": str(run),
-            "rmse_deg": [tr[0], te[0]],
-            "mce_deg": [tr[1], te[1]],
-            "recorded_failures_per_10km": [tr[2], te[2]],
-            "steering_frame": test_rep["steering_frame"],
-            "prev_steering": test_rep["prev_steering"],
-        }
-        if column == "sim":
-            loop = test_rep.get("closed_loop") or {}
-            entry["closed_loop_failures_per_10km"] = [
-                (loop.get(t) or {}).get("failures_per_10km") for t in SIM_TRACKS
-            ]
+        entry = {"run": str(run), **_entry(train_rep, test_rep, column)}
+        entry["prev_steering"] = test_rep["prev_steering"]
         config = ckpt.read_run_config(run)
         entry["pretrained"] = config.get("init", {}).get("pretrained", {}).get("source")
         entry["params"] = config.get("params")
@@ -266,7 +299,12 @@ def markdown(table: dict[str, Any]) -> str:
         "RMSE and MCE in degrees, train / test; simulator failures per 10 km closed loop on "
         "desert / suburb / mountain; Comma failures per 10 km by the recorded-data rule "
         "(10 consecutive predictions > 5 deg off the human), test split.",
+        "MCE (mean continuity error): the RMS change of the prediction between successive "
+        "frames, the paper's measure of jitter.",
+        f"{CONSTANT_NAME}: always steers the train split's mean angle; a model that learnt "
+        "nothing from the images scores about this.",
         f"Previous steering: {table['settings']['prev_steering']}.",
+        *_closed_loop_note(table),
         f"Training: {table['settings']['training']}.",
     ]
     sides = sorted(
@@ -302,9 +340,24 @@ def markdown(table: dict[str, Any]) -> str:
     return "\n".join(lines + notes) + "\n"
 
 
+def _closed_loop_note(table: dict[str, Any]) -> list[str]:
+    """How far each closed-loop figure was driven, so one failure's weight is plain."""
+    km = table["settings"].get("closed_loop_km")
+    if "sim" not in table["columns"] or not km:
+        return []
+    return [
+        f"Closed loop: {km:g} km per track and row at the data's frame rate; one failure is "
+        f"{10 / km:g} per 10 km."
+    ]
+
+
 def _order(table: dict[str, Any], column: str) -> str | None:
     """Rows ranked by test RMSE, ours against the paper's, so differences are plain to see."""
-    rows = [r for r in table["rows"] if r.get(column) and r[column]["rmse_deg"][1] is not None]
+    rows = [
+        r
+        for r in table["rows"]
+        if r["key"] in PAPER and r.get(column) and r[column]["rmse_deg"][1] is not None
+    ]
     if len(rows) < 2:
         return None
     ours = [r["key"] for r in sorted(rows, key=lambda r: r[column]["rmse_deg"][1])]
@@ -331,8 +384,8 @@ def ablate(acfg: AblateConfig, track: Track = _no_track, log: Callable = lambda 
         "columns": {k: str(v) for k, v in (("sim", acfg.sim), ("comma", acfg.comma)) if v},
         "rows": [
             {"key": r.key, "name": r.name, **{c: columns[c].get(r.key) for c in columns}}
-            for r in ROWS
-            if r.key in acfg.rows
+            for r in (Row(CONSTANT_KEY, CONSTANT_NAME, ModelConfig()), *ROWS)
+            if r.key in (CONSTANT_KEY, *acfg.rows)
         ],
         "settings": {
             "prev_steering": "training "

@@ -31,6 +31,16 @@ from atn_model.train import batch_loader
 T = TypeVar("T")
 Track = Callable[[Iterable[T], str, int], Iterator[T]]
 SIM_TRACKS = ("desert", "suburb", "mountain")
+# Closed-loop command rate of a run that does not record its data's frame rate (the paper's
+# system ran at 10 Hz).
+DEFAULT_CONTROL_HZ = 10.0
+
+
+def control_hz_of(run_config: dict[str, Any]) -> float:
+    """The rate a run is driven at in closed loop: the frame rate of the data it was trained on,
+    so `evaluate` and `simulate` drive it alike and it sees the motion between frames it
+    learnt from."""
+    return float((run_config.get("data") or {}).get("frame_rate_hz") or DEFAULT_CONTROL_HZ)
 
 
 def _no_track(items: Iterable[T], description: str, total: int) -> Iterator[T]:
@@ -222,6 +232,55 @@ def constant_report(preds: Predictions, shards: Path, ecfg: EvalConfig) -> dict[
     return {"steering_deg": mean, **scored.to_dict()}
 
 
+def recorded_stretches(shards: Path, split: str, value_deg: float) -> Predictions:
+    """Every frame of a split, stretch by stretch, scored for a constant `value_deg`."""
+    ds = WindowDataset(shards, split=split, window=1)
+    if len(ds) == 0:
+        raise EmptyRecordingError(shards, f"split {split!r} has no frames")
+    rows = ds.frame_rows()
+    seg = rows["segment"].to_numpy()
+    cut = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]]).tolist() + [len(seg)]
+    human = rows["steering_deg"].to_numpy().astype(np.float64)
+    speed = rows["speed_mps"].fill_null(0.0).to_numpy().astype(np.float64)
+    time = rows["log_time_ns"].to_numpy().astype(np.int64)
+    clips = rows["clip"].to_list()
+    out = Predictions()
+    for a, b in zip(cut[:-1], cut[1:], strict=True):
+        out.stretches.append(
+            metrics.Stretch(clips[a], np.full(b - a, value_deg), human[a:b], speed[a:b], time[a:b])
+        )
+    return out
+
+
+def evaluate_constant(
+    shards: Path, ecfg: EvalConfig, control_hz: float, out: Path | None = None
+) -> dict[str, Any]:
+    """The constant predictor (the train split's mean steering) scored like a model: recorded
+    metrics on a split and, for road-wheel data, the closed loop. The row every model must
+    beat: a model that collapsed to a constant scores about this."""
+    shards = Path(shards)
+    mean = train_mean_steering_deg(shards)
+    if mean is None:
+        raise EmptyRecordingError(shards, "no train split to take the mean steering from")
+    frame = WindowDataset(shards, split=None, window=1).steering_frame
+    report: dict[str, Any] = {
+        "model": "constant",
+        "steering_deg": mean,
+        "shards": str(shards),
+        "split": ecfg.split,
+        "steering_frame": frame,
+        "recorded": recorded_report(recorded_stretches(shards, ecfg.split, mean), ecfg),
+    }
+    if ecfg.closed_loop and frame == "road_wheel":
+        report["closed_loop"] = closed_loop(
+            lambda _frame, _kin: mean, ecfg.tracks, ecfg.closed_loop_km, ecfg.seed, control_hz
+        )
+    report = _finite(report)
+    if out is not None:
+        write_json(out, report)
+    return report
+
+
 def model_id_of(run: Path, config: dict[str, Any]) -> str:
     sha = next(iter(config.get("weights", {}).values()), "")
     return f"{Path(run).name}@{sha[:12]}"
@@ -289,9 +348,12 @@ def evaluate(
         paths = log_predictions(run, ecfg.split, preds, cfg, model_id, shards)
         report["predictions"] = [str(p) for p in paths]
     if ecfg.closed_loop and cfg.steering_frame == "road_wheel":
-        hz = float(config.get("data", {}).get("frame_rate_hz") or 10.0)
         report["closed_loop"] = closed_loop(
-            Policy(model, cfg, config), ecfg.tracks, ecfg.closed_loop_km, ecfg.seed, hz
+            Policy(model, cfg, config),
+            ecfg.tracks,
+            ecfg.closed_loop_km,
+            ecfg.seed,
+            control_hz_of(config),
         )
     elif ecfg.closed_loop:
         report["closed_loop_skipped"] = (

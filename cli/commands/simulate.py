@@ -58,11 +58,15 @@ def _connect(url: str, track: str, frames: int, seed: int, culture: str, fps: fl
         raise typer.Exit(1)
 
 
-def _closed_loop(run: Path, track: str, km: float, seed: int, device: str) -> None:
+def _closed_loop(
+    run: Path, track: str, km: float, seed: int, device: str, hz: float | None
+) -> None:
     import atn_sim
+    from atn_model.evaluate import control_hz_of
     from atn_model.policy import Policy
 
     policy = Policy.load(run, device=device)
+    hz = hz or control_hz_of(policy.run_config)
     with progress() as bar:
         task = bar.add_task(f"{track}, metres", total=round(km * 1000))
         result = atn_sim.run_closed_loop(
@@ -70,6 +74,7 @@ def _closed_loop(run: Path, track: str, km: float, seed: int, device: str) -> No
             track,
             km,
             seed,
+            control_hz=hz,
             on_step=lambda sim, _s: bar.update(task, completed=sim.distance_m),
         )
     console.print(f"{run.name} on {track}: {result.summary()}", highlight=False)
@@ -95,6 +100,13 @@ def simulate(
     ] = "en-US",
     fps: Annotated[float, typer.Option(help="World steps per second of telemetry.")] = DEFAULT_FPS,
     device: Annotated[str, typer.Option(help="Torch device for RUN.")] = "cpu",
+    hz: Annotated[
+        float | None,
+        typer.Option(
+            help="Commands per second in-process; default: the frame rate RUN was trained "
+            "on, as evaluate drives it."
+        ),
+    ] = None,
 ) -> None:
     """Drive the built-in simulator: give RUN for an in-process closed loop that counts
     failures per 10 km, or --connect to steer it through any Udacity drive server.
@@ -107,7 +119,7 @@ def simulate(
     if connect is not None:
         _connect(_socket_url(connect), track, frames, seed, culture, fps)
     else:
-        _closed_loop(run, track, km, seed, device)
+        _closed_loop(run, track, km, seed, device, hz)
 
 
 def register(app: typer.Typer) -> None:

@@ -47,7 +47,7 @@ def _digest(folder: Path) -> dict[str, str]:
 
 def test_run_folder_is_complete(atn_run):
     run, result = atn_run.run, atn_run.result
-    assert len(result.history) == 3
+    assert len(result.history) == 4
     assert all(
         np.isfinite(r["train_loss"]) and np.isfinite(r["val_rmse_deg"]) for r in result.history
     )
@@ -69,7 +69,7 @@ def test_run_folder_is_complete(atn_run):
 
 
 def test_the_trained_atn_beats_the_constant_predictor(atn_run, tmp_path):
-    """Three short epochs on a road whose position in the frame gives the angle: a model that
+    """Four short epochs on a road whose position in the frame gives the angle: a model that
     learnt nothing scores the constant predictor's RMSE; this one scores well under half."""
     steer = [r["train_steer_loss"] for r in atn_run.result.history]
     assert steer[-1] < 0.5 * steer[0]
@@ -269,11 +269,14 @@ def test_cli_train_evaluate_ablate(data, tmp_path, run_cli):
     )
     assert res.code == 0, res.err
     table = json.loads((out / "table.json").read_text())
-    assert [r["key"] for r in table["rows"]] == ["nvidia"]
+    assert [r["key"] for r in table["rows"]] == ["constant", "nvidia"]
+    constant = table["rows"][0]["sim"]
+    assert constant["mce_deg"] == [0.0, 0.0] and len(constant["closed_loop_failures_per_10km"]) == 3
     assert set(table["columns"]) == {"sim", "comma"}
     md = (out / "table.md").read_text()
     assert "| NVIDIA |" in md and "Sim Fail/10km" in md and "Comma RMSE" in md
-    assert len(table["rows"][0]["sim"]["closed_loop_failures_per_10km"]) == 3
+    assert len(table["rows"][1]["sim"]["closed_loop_failures_per_10km"]) == 3
+    assert "| Constant (train mean) |" in md and "one failure is" in md
     # a re-run reuses both the trained rows and their evaluations
     evals = sorted(out.rglob("eval-*.json"))
     stamps = [p.stat().st_mtime_ns for p in evals]
