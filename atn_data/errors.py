@@ -66,3 +66,17 @@ class NoUsableInputError(AtnDataError):
     def __init__(self, message: str, errors: list[AtnDataError]) -> None:
         self.errors = errors
         super().__init__(message)
+
+
+class OutputError(AtnDataError):
+    """An output cannot be written where asked (full disk, read-only, no permission, not a
+    folder); the message names the path and says why. Nothing finished-looking is left."""
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")
+
+    def __reduce__(self):
+        """Rebuild from (path, problem) so errors cross process pools intact."""
+        return (type(self), (self.path, self.problem))

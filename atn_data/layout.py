@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,16 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 import schemas
+from atn_data.safe_write import (
+    GuardedFile,
+    clear_stale,
+    commit,
+    ensure_folder,
+    output_error,
+    temp_path_for,
+)
+
+__all__ = ["RecordingWriter", "Provenance", "temp_path_for"]
 
 CAMERA_FRONT = "/camera/front"
 CAMERA_LEFT = "/camera/left"
@@ -108,11 +117,6 @@ def encode_image(log_time_ns: int, data: bytes, fmt: str, frame_id: str) -> byte
     return msg.SerializeToString()
 
 
-def temp_path_for(path: Path) -> Path:
-    """Name a file is written under until it is complete: never looks finished."""
-    return path.with_name(f".{path.name}.partial-{os.getpid()}")
-
-
 class RecordingWriter:
     """Writes one recording of the layout to `path`, atomically.
 
@@ -138,29 +142,46 @@ class RecordingWriter:
         self.counts: dict[str, int] = {}
 
     def __enter__(self) -> RecordingWriter:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self._tmp, "wb")  # noqa: SIM115 - closed in __exit__
-        self._writer = Writer(
-            self._file, chunk_size=self._chunk_size, compression=CompressionType.NONE
-        )
-        self._writer.start(profile=PROFILE, library="atn-data")
-        if self._provenance is not None:
-            self._writer.add_metadata(PROVENANCE, self._provenance.to_metadata())
+        ensure_folder(self.path.parent)
+        clear_stale(self.path)
+        try:
+            raw = open(self._tmp, "wb")  # noqa: SIM115 - closed in __exit__
+        except OSError as exc:
+            raise output_error(self.path, exc) from exc
+        self._file = GuardedFile(raw, self.path)
+        try:
+            self._writer = Writer(
+                self._file, chunk_size=self._chunk_size, compression=CompressionType.NONE
+            )
+            self._writer.start(profile=PROFILE, library="atn-data")
+            if self._provenance is not None:
+                self._writer.add_metadata(PROVENANCE, self._provenance.to_metadata())
+        except BaseException:
+            self._abandon()
+            raise
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self._abandon()
+            return
         try:
-            if exc_type is None:
-                assert self._writer is not None
-                self._writer.finish()
-                self._file.flush()
-                os.fsync(self._file.fileno())
-        finally:
+            assert self._writer is not None
+            self._writer.finish()
+            self._file.sync()
             self._file.close()
-            if exc_type is None:
-                os.replace(self._tmp, self.path)
-            else:
-                self._tmp.unlink(missing_ok=True)
+        except BaseException:
+            self._abandon()
+            raise
+        commit(self._tmp, self.path)
+
+    def _abandon(self) -> None:
+        """Close and remove the partial file: nothing under the final name, nothing left."""
+        try:
+            self._file.close()
+        except Exception:  # noqa: BLE001 - the error that brought us here is the one to show
+            pass
+        self._tmp.unlink(missing_ok=True)
 
     # -- registration -------------------------------------------------------------------------
 

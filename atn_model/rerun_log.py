@@ -3,23 +3,35 @@ the human's and the model's steering (and the predicted segmentation), for the R
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+from rerun.chunk import RrdReader
 
 import schemas
+from atn_data.errors import OutputError
+from atn_data.safe_write import check_writable, commit, ensure_folder, temp_path_for
+
+FLUSH_TIMEOUT_S = 30.0  # a file sink stuck on a full disk must not hang training
 
 
 class TrainLog:
-    """Writes one Rerun recording while a run trains; a no-op when `path` is None."""
+    """Writes one Rerun recording while a run trains; a no-op when `path` is None.
+
+    Rerun's file sink writes under a temporary name and only logs its write errors, so at
+    close the file is read back: it is renamed into place when complete, else OutputError."""
 
     def __init__(self, path: Path | None, run_name: str) -> None:
         self.rec: rr.RecordingStream | None = None
         if path is None:
             return
+        self.path = Path(path)
+        self._tmp = temp_path_for(self.path)
+        check_writable(ensure_folder(self.path.parent))
         self.rec = rr.RecordingStream("atn-data-train", recording_id=run_name)
-        self.rec.save(path)
+        self.rec.save(self._tmp)
         classes = [(c.id, c.name, c.color) for c in schemas.seg_classes()]
         self.rec.log("val", rr.AnnotationContext(classes), static=True)
 
@@ -60,7 +72,28 @@ class TrainLog:
                 self.rec.log(f"{base}/segmentation", rr.SegmentationImage(seg[k]))
 
     def close(self) -> None:
-        if self.rec is not None:
-            self.rec.flush()
-            self.rec.disconnect()
-            self.rec = None
+        """Finish the file and put it in place if it reads back whole; a run that failed
+        keeps no train.rrd (a resumed run logs the curves again from metrics.json)."""
+        if self.rec is None:
+            return
+        rec, self.rec = self.rec, None
+        try:
+            rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        finally:
+            rec.disconnect()
+        if sys.exc_info()[1] is not None or not _complete(self._tmp):
+            self._tmp.unlink(missing_ok=True)
+            if sys.exc_info()[1] is None:
+                raise OutputError(self.path, "cannot write: the Rerun log did not reach the disk")
+            return
+        commit(self._tmp, self.path)
+
+
+def _complete(path: Path) -> bool:
+    """The .rrd reads back to its end (the file sink hit no write error)."""
+    try:
+        for _ in RrdReader(path).stream():
+            pass
+    except (RuntimeError, OSError, ValueError):
+        return False
+    return True

@@ -3,13 +3,12 @@ opening a shard (scalars, split, weight, and the byte span of the image inside i
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import polars as pl
 
 from atn_data.errors import BadInputError
-from atn_data.layout import temp_path_for
+from atn_data.safe_write import atomic_write_via
 
 MANIFEST_NAME = "manifest.parquet"
 
@@ -63,14 +62,13 @@ def write_manifest(df: pl.DataFrame, folder: Path) -> Path:
     """Write atomically; no statistics timestamps or thread-dependent layout, so the same rows
     give the same bytes."""
     path = folder / MANIFEST_NAME
-    tmp = temp_path_for(path)
-    try:
-        df.select(list(COLUMNS)).cast(COLUMNS).write_parquet(
+    table = df.select(list(COLUMNS)).cast(COLUMNS)
+    atomic_write_via(
+        path,
+        lambda tmp: table.write_parquet(
             tmp, compression="zstd", compression_level=3, statistics=True, row_group_size=1 << 20
-        )
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        ),
+    )
     return path
 
 

@@ -11,7 +11,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from atn_data.errors import BadInputError
+from atn_data.errors import BadInputError, OutputError
+from atn_data.safe_write import (
+    clear_stale,
+    commit,
+    ensure_folder,
+    fsync_dir,
+    output_error,
+    temp_path_for,
+)
 
 OUTPUT_PATTERNS = ("shard-*.mcap", "manifest.parquet", "report.json", "summary.txt")
 
@@ -38,19 +46,39 @@ def staged_output(out: Path) -> Iterator[Path]:
     """A fresh folder to write into; renamed to `out` (replacing an earlier curate output) only
     when the block ends without an exception, removed otherwise."""
     check_output(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{os.getpid()}"
+    ensure_folder(out.parent)
+    clear_stale(out)
+    staging = temp_path_for(out)
     shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
+    try:
+        staging.mkdir()
+    except OSError as exc:
+        raise output_error(out, exc) from exc
     try:
         yield staging
+        fsync_dir(staging)
+        _swap_in(staging, out)
+    except OutputError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise OutputError(out, exc.problem) from exc  # the folder the user named
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
+
+
+def _swap_in(staging: Path, out: Path) -> None:
+    """Rename the complete staging folder to `out`, moving an earlier output aside first."""
+    if not out.exists():
+        commit(staging, out)
+        return
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    try:
         os.rename(out, old)
-        os.rename(staging, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(staging, out)
+    except OSError as exc:
+        raise output_error(out, exc) from exc
+    try:
+        commit(staging, out)
+    except BaseException:
+        os.rename(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)

@@ -4,13 +4,12 @@ histogram before and after balancing, the split sizes and the shards written."""
 from __future__ import annotations
 
 import json
-import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 from atn_data.curate.filters import INVALID
-from atn_data.layout import temp_path_for
+from atn_data.safe_write import atomic_write
 
 REPORT_NAME = "report.json"
 SUMMARY_NAME = "summary.txt"
@@ -98,18 +97,11 @@ def summary_text(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = temp_path_for(path)
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_report(report: dict[str, Any], folder: Path) -> str:
     """Write report.json and summary.txt; return the summary."""
-    _write_atomic(folder / REPORT_NAME, json.dumps(report, indent=2, sort_keys=True) + "\n")
+    atomic_write(
+        folder / REPORT_NAME, (json.dumps(report, indent=2, sort_keys=True) + "\n").encode()
+    )
     text = summary_text(report)
-    _write_atomic(folder / SUMMARY_NAME, text)
+    atomic_write(folder / SUMMARY_NAME, text.encode())
     return text

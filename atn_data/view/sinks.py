@@ -19,7 +19,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from atn_data.errors import AtnDataError
-from atn_data.layout import temp_path_for
+from atn_data.safe_write import commit, temp_path_for
 
 APPLICATION_ID = "atn-data"
 SPAWN, SAVE, SERVE = "spawn", "save", "serve"
@@ -212,7 +212,7 @@ class ViewSession:
                 rec.disconnect()  # finalises the .rrd footer / hands data to the viewer
         if self.mode == SAVE and self._tmp is not None:
             if ok:
-                os.replace(self._tmp, self.save_path)
+                commit(self._tmp, self.save_path)
             else:
                 self._tmp.unlink(missing_ok=True)
         if not ok:

@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.table import Table
 
-from atn_data.errors import AtnDataError
+from atn_data.errors import AtnDataError, OutputError
+from atn_data.safe_write import prepare_output_folder
 from cli.common import BAD_INPUT, console, progress, report_error, warn
 
 if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when importing
@@ -106,7 +107,11 @@ def import_(
     for exc in errors:
         report_error(exc)
     created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        prepare_output_folder(out)
+    except OutputError as exc:
+        report_error(exc)
+        raise typer.Exit(BAD_INPUT) from None
     if workers > 1 and len(jobs) > 1:
         results, failed = _run_parallel(jobs, out, options, overwrite, workers)
     else:

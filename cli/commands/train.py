@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from atn_data.errors import OutputError
+from atn_data.safe_write import prepare_output_folder
 from atn_model.config import ModelConfig, TrainConfig
 from cli.common import console, track
 
@@ -141,9 +143,27 @@ def train_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    result = train(shards, out, mcfg, tcfg, resume=resume, track=track, log=_log)
+    created = not out.exists()
+    prepare_output_folder(out)
+    try:
+        result = train(shards, out, mcfg, tcfg, resume=resume, track=track, log=_log)
+    except OutputError:
+        _drop_unstarted(out, created)
+        raise
     if result.main and result.history:
         console.print(f"wrote {result.run}/model.safetensors ({result.params:,} parameters)")
+
+
+def _drop_unstarted(run: Path, created: bool) -> None:
+    """A run that could not write its first checkpoint leaves no config.json behind (and no
+    folder, when this command made it)."""
+    from atn_model import checkpoint as ckpt  # torch: only when training
+
+    if (run / ckpt.LAST).exists() or (run / ckpt.MODEL).exists():
+        return
+    (run / ckpt.CONFIG).unlink(missing_ok=True)
+    if created and run.is_dir() and not any(run.iterdir()):
+        run.rmdir()
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,233 @@
+"""The one way outputs reach disk: written under a hidden temporary name, flushed, fsynced and
+closed, and renamed into place only when all of that succeeded, so a full disk or a crash never
+leaves a finished-looking file. OS errors of the write location become OutputError."""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import BinaryIO
+
+from atn_data.errors import OutputError
+
+_WHY = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted (immutable or protected)",
+    errno.EEXIST: "exists and is not a folder",
+    errno.ENOTDIR: "a parent is a file, not a folder",
+    errno.EFBIG: "file too large for the file system",
+    errno.EIO: "input/output error",
+}
+
+
+def temp_path_for(path: Path) -> Path:
+    """Name a file is written under until it is complete: hidden, never looks finished."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.partial-{os.getpid()}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clear_stale(path: str | Path) -> None:
+    """Remove what killed processes left while writing `path` (`.NAME.partial-PID` and
+    `.NAME.old-PID` of PIDs no longer running): a rerun cleans up after a kill -9."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return
+    for kind in ("partial", "old"):
+        for stale in path.parent.glob(f".{glob_escape(path.name)}.{kind}-*"):
+            pid = stale.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                _unlink_quietly(stale)
+
+
+def glob_escape(name: str) -> str:
+    """A file name as a glob pattern matching only itself."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
+def output_error(path: str | Path, exc: OSError) -> OutputError:
+    """One-line error naming the write location for an OS error raised while writing there."""
+    why = _WHY.get(exc.errno or 0) or exc.strerror or str(exc)
+    return OutputError(path, f"cannot write: {why}")
+
+
+def fsync_dir(folder: Path) -> None:
+    """Make a rename durable: fsync the folder that holds it (ignored where unsupported)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def commit(tmp: Path, path: Path) -> None:
+    """Rename a complete temporary file (or folder) into place; raises OutputError."""
+    try:
+        os.replace(tmp, path)
+    except OSError as exc:
+        _unlink_quietly(tmp)
+        raise output_error(path, exc) from exc
+    fsync_dir(path.parent)
+
+
+def _finish(f: BinaryIO) -> None:
+    f.flush()
+    os.fsync(f.fileno())
+
+
+@contextmanager
+def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
+    """A binary file to write `path` through: renamed into place only after a successful flush,
+    fsync and close; removed on any error. OS errors of the write become OutputError."""
+    path = Path(path)
+    tmp = temp_path_for(path)
+    ensure_folder(path.parent)
+    clear_stale(path)
+    done = False
+    try:
+        try:
+            f = open(tmp, "wb")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise output_error(path, exc) from exc
+        try:
+            guarded = GuardedFile(f, path)
+            yield guarded
+            guarded.sync()
+        finally:
+            _guard(path, lambda x: x.close(), f)
+        commit(tmp, path)
+        done = True
+    finally:
+        if not done:
+            _unlink_quietly(tmp)
+
+
+def atomic_write(path: str | Path, data: bytes) -> None:
+    """Write `data` to `path` atomically (see atomic_file)."""
+    with atomic_file(path) as f:
+        f.write(data)
+
+
+def atomic_write_via(path: str | Path, write: Callable[[Path], None]) -> None:
+    """For libraries that write to a path themselves (parquet): `write(tmp)`, then fsync and
+    rename as atomic_file does."""
+    path = Path(path)
+    tmp = temp_path_for(path)
+    ensure_folder(path.parent)
+    clear_stale(path)
+    try:
+        try:
+            write(tmp)
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise output_error(path, exc) from exc
+        commit(tmp, path)
+    finally:
+        _unlink_quietly(tmp)
+
+
+def _guard(path: Path, fn: Callable, *args):
+    try:
+        return fn(*args)
+    except OSError as exc:
+        raise output_error(path, exc) from exc
+
+
+def _unlink_quietly(path: Path) -> None:
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+class GuardedFile:
+    """A writable file whose OS errors name the output they were writing (OutputError)."""
+
+    def __init__(self, f: BinaryIO, path: Path) -> None:
+        self._f = f
+        self.path = path
+
+    def write(self, data: bytes) -> int:
+        return _guard(self.path, self._f.write, data)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        _guard(self.path, self._f.flush)
+
+    def fileno(self) -> int:
+        return self._f.fileno()
+
+    def sync(self) -> None:
+        """Flush and fsync: the bytes are on disk, or OutputError."""
+        _guard(self.path, _finish, self._f)
+
+    def close(self) -> None:
+        _guard(self.path, self._f.close)
+
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
+
+def ensure_folder(folder: str | Path) -> Path:
+    """Create an output folder if needed and check a file can be made in it: an existing file,
+    a read-only mount or an immutable folder is one OutputError naming it."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(folder, "output exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as exc:
+        raise OutputError(folder, "output exists and is not a folder") from exc
+    except OSError as exc:
+        raise output_error(folder, exc) from exc
+    return folder
+
+
+def check_writable(folder: str | Path) -> None:
+    """Fail early, before hours of work, where a folder cannot take a new file."""
+    folder = Path(folder)
+    probe = folder / f".atn-data-probe-{os.getpid()}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as exc:
+        raise output_error(folder, exc) from exc
+    os.close(fd)
+    _unlink_quietly(probe)
+
+
+def prepare_output_folder(folder: str | Path) -> Path:
+    """An output folder that exists and takes new files, or OutputError."""
+    ensure_folder(folder)
+    check_writable(folder)
+    return Path(folder)

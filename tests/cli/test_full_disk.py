@@ -1,0 +1,97 @@
+"""Full disks and unusable --out locations: one line naming the path, exit 2, and nothing
+finished-looking (nor any partial file) left behind, in import, curate and train."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from tests.fixtures.disks import full_disk_at, leftovers, read_only_disk_at
+from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    yield from full_disk_at(tmp_path)
+
+
+@pytest.fixture
+def read_only_disk(tmp_path):
+    yield from read_only_disk_at(tmp_path)
+
+
+def _one_error_line(err: str, needle: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert lines and all(needle in ln for ln in lines), err
+    assert "Traceback" not in err
+
+
+def test_import_into_a_full_disk(tmp_path, full_disk, run_cli):
+    write_udacity_recording(tmp_path / "runs" / "lap1", rows=12)
+    write_comma_clip(tmp_path / "comma", frames=20)
+    r = run_cli("-q", "import", tmp_path / "runs", tmp_path / "comma", "--out", full_disk / "rec")
+    assert r.code == 2
+    _one_error_line(r.err, "no space left")
+    assert str(full_disk / "rec") in r.err
+    assert leftovers(full_disk) == []
+
+
+@pytest.fixture
+def recording(tmp_path, run_cli):
+    write_comma_clip(tmp_path / "comma", frames=40)
+    r = run_cli("-q", "import", tmp_path / "comma", "--out", tmp_path / "rec")
+    assert r.code == 0, r.err
+    return tmp_path / "rec" / f"{COMMA_CLIP}.mcap"
+
+
+def test_curate_into_a_full_disk(recording, full_disk, run_cli):
+    out = full_disk / "shards"
+    r = run_cli("-q", "curate", recording, "--out", out, "--min-speed", "0")
+    assert r.code == 2
+    _one_error_line(r.err, f"{out}: cannot write: no space left")
+    assert leftovers(full_disk) == []
+
+
+@pytest.mark.slow
+def test_train_into_a_full_disk_stops_with_one_line(recording, tmp_path, full_disk, run_cli):
+    shards = tmp_path / "shards"
+    r = run_cli("-q", "curate", recording, "--out", shards, "--min-speed", "0")
+    assert r.code == 0, r.err
+    args = ["--model", "nvidia", "--epochs", "1", "--batch-size", "4"]
+    r = run_cli(
+        "-q", "train", shards, "--out", full_disk / "run", *args, "--samples-per-epoch", "8"
+    )
+    assert r.code == 2
+    _one_error_line(r.err, "no space left")
+    assert leftovers(full_disk) == []
+
+
+@pytest.mark.parametrize("command", ["import", "train"])
+def test_out_that_is_a_file_or_on_a_read_only_mount(command, tmp_path, read_only_disk, run_cli):
+    write_udacity_recording(tmp_path / "runs" / "lap1", rows=2)
+    src = tmp_path / "runs" if command == "import" else tmp_path / "no-shards-needed"
+    (tmp_path / "file").write_text("keep me")
+    r = run_cli("-q", command, src, "--out", tmp_path / "file")
+    assert r.code == 2
+    _one_error_line(r.err, f"{tmp_path / 'file'}: output exists and is not a folder")
+    assert (tmp_path / "file").read_text() == "keep me"
+    r = run_cli("-q", command, src, "--out", read_only_disk / "out")
+    assert r.code == 2
+    _one_error_line(r.err, "read-only file system")
+
+
+def test_out_in_an_immutable_folder(tmp_path, run_cli):
+    write_udacity_recording(tmp_path / "runs" / "lap1", rows=2)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    if subprocess.run(["chattr", "+i", str(locked)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not supported on this file system")
+    try:
+        for out in (locked, locked / "rec"):
+            r = run_cli("-q", "import", tmp_path / "runs", "--out", out)
+            assert r.code == 2
+            _one_error_line(r.err, "not permitted")
+    finally:
+        subprocess.run(["chattr", "-i", str(locked)], capture_output=True)
+    assert list(locked.iterdir()) == []

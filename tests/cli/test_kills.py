@@ -1,0 +1,103 @@
+"""kill -9 at several points of import and curate, then a rerun: the rerun clears what the
+killed process staged (`.NAME.partial-PID`), and nothing finished-looking was ever left."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from tests.fixtures.sources import write_udacity_recording
+
+# The child runs the real pipeline with a progress hook that SIGKILLs its own process at a
+# chosen point: the kill lands exactly there, with no timing involved.
+_CHILD = textwrap.dedent(
+    """
+    import os, signal, sys
+    from pathlib import Path
+    stage, at = sys.argv[1], int(sys.argv[2])
+    def die():
+        os.kill(os.getpid(), signal.SIGKILL)
+    if stage == "import":
+        from atn_data.importers import ImportOptions, discover, run_job
+        seen = [0]
+        def tick(n):
+            seen[0] += n
+            if seen[0] >= at:
+                die()
+        job = discover(Path(sys.argv[3]))[0]
+        run_job(job, Path(sys.argv[4]), ImportOptions(), progress=tick)
+    else:
+        from atn_data.curate import CurateConfig, curate
+        class Hook:
+            n = 0
+            stage = ""
+            def start(self, description, total):
+                self.stage = description
+            def advance(self, n):
+                self.n += n
+                if self.stage == stage and self.n >= at:
+                    die()
+        curate([Path(sys.argv[3])], Path(sys.argv[4]), CurateConfig(min_speed_mph=0), Hook())
+    """
+)
+
+
+def _run_killed(*args: object) -> None:
+    r = subprocess.run([sys.executable, "-c", _CHILD, *map(str, args)], capture_output=True)
+    assert r.returncode == -signal.SIGKILL, r.stderr.decode()
+
+
+def _hidden(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+@pytest.fixture
+def recordings(tmp_path, run_cli) -> Path:
+    for lap in ("lap1", "lap2"):
+        write_udacity_recording(tmp_path / "runs" / lap, rows=30)
+    r = run_cli("-q", "import", tmp_path / "runs", "--out", tmp_path / "rec")
+    assert r.code == 0, r.err
+    return tmp_path / "rec"
+
+
+@pytest.mark.parametrize(
+    "stage, at", [("scanning", 1), ("writing shards", 1), ("writing shards", 40)]
+)
+def test_curate_killed_then_rerun_clears_its_staging(recordings, tmp_path, run_cli, stage, at):
+    out = tmp_path / "shards"
+    _run_killed(stage, at, recordings, out)
+    assert not out.exists()
+    if stage == "writing shards":
+        assert [n.split("-")[0] for n in _hidden(tmp_path)] == [".shards.partial"]
+    r = run_cli("-q", "curate", recordings, "--out", out, "--min-speed", "0")
+    assert r.code == 0, r.err
+    assert _hidden(tmp_path) == []
+    assert (out / "manifest.parquet").exists()
+
+
+def test_curate_killed_over_an_earlier_output_keeps_it_then_rerun_replaces(
+    recordings, tmp_path, run_cli
+):
+    out = tmp_path / "shards"
+    assert run_cli("-q", "curate", recordings, "--out", out, "--min-speed", "0").code == 0
+    before = (out / "manifest.parquet").read_bytes()
+    _run_killed("writing shards", 10, recordings, out)
+    assert (out / "manifest.parquet").read_bytes() == before
+    assert run_cli("-q", "curate", recordings, "--out", out, "--min-speed", "0").code == 0
+    assert _hidden(tmp_path) == []
+
+
+def test_import_killed_then_rerun_clears_the_partial_file(tmp_path, run_cli):
+    write_udacity_recording(tmp_path / "runs" / "lap1", rows=30)
+    out = tmp_path / "rec"
+    out.mkdir()
+    _run_killed("import", 10, tmp_path / "runs" / "lap1", out)
+    assert [p.name.split("-")[0] for p in out.iterdir()] == [".lap1.mcap.partial"]
+    r = run_cli("-q", "import", tmp_path / "runs", "--out", out)
+    assert r.code == 0, r.err
+    assert sorted(p.name for p in out.iterdir()) == ["lap1.mcap"]
