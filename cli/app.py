@@ -10,6 +10,7 @@ import typer
 from atn_data import __version__
 from atn_data.errors import AtnDataError
 from cli.common import BAD_INPUT, State, report_error
+from cli.help import Group
 
 app = typer.Typer(
     name="atn-data",
@@ -21,7 +22,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
-    rich_markup_mode="rich",
+    rich_markup_mode=None,  # plain help: reads whole at 80 columns and in logs (cli/help.py)
+    cls=Group,
 )
 
 

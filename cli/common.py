@@ -7,6 +7,7 @@ import traceback
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
+from rich import box
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -16,6 +17,7 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.table import Table
 
 from atn_data.errors import AtnDataError
 
@@ -23,6 +25,9 @@ console = Console()
 err_console = Console(stderr=True)
 
 BAD_INPUT = 2
+
+# Kinds of table column (see `table`).
+NAME, NUMBER, TEXT = "name", "number", "text"
 
 
 class State:
@@ -44,6 +49,18 @@ def progress() -> Progress:
         disable=State.quiet,
         transient=False,
     )
+
+
+def table(*columns: tuple[str, str], title: str | None = None) -> Table:
+    """A table that reads whole at 80 columns and in a log file: a NAME (clip, topic, path) or
+    a NUMBER never wraps, so two clips never read the same; TEXT wraps at spaces; whatever
+    still does not fit folds onto the next line instead of being cut with an ellipsis. No
+    vertical rules: at 80 columns every character goes to the content."""
+    t = Table(title=title, box=box.SIMPLE_HEAD, header_style="bold", show_edge=False)
+    for header, kind in columns:
+        justify = "right" if kind == NUMBER else "left"
+        t.add_column(header, justify=justify, no_wrap=kind != TEXT, overflow="fold")
+    return t
 
 
 T = TypeVar("T")

@@ -6,9 +6,8 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.table import Table
 
-from cli.common import console, track
+from cli.common import NAME, NUMBER, console, table, track
 
 
 def _fmt(v: Any, digits: int = 2) -> str:
@@ -19,13 +18,13 @@ def show(report: dict[str, Any]) -> None:
     """The report as a table: overall and per clip, then the closed loop per track."""
     from atn_model.evaluate import SIM_TRACKS
 
-    table = Table(title=f"{report['model']} on {report['split']} ({report['steering_frame']} deg)")
-    for col in ("clip", "frames", "RMSE deg", "MCE deg", "failures", "km", "fail/10km"):
-        table.add_column(col, justify="right" if col != "clip" else "left")
+    title = f"{report['model']} on {report['split']} (RMSE, MCE: {report['steering_frame']} deg)"
+    numbers = ("frames", "RMSE", "MCE", "failures", "km", "per 10 km")
+    shown = table(("clip", NAME), *((c, NUMBER) for c in numbers), title=title)
     rec = report["recorded"]
     rows = [("all", rec["overall"])] + list(rec["per_clip"].items())
     for name, m in rows:
-        table.add_row(
+        shown.add_row(
             name,
             str(m["frames"]),
             _fmt(m["rmse_deg"]),
@@ -34,7 +33,7 @@ def show(report: dict[str, Any]) -> None:
             _fmt(m["distance_km"]),
             _fmt(m["failures_per_10km"], 1),
         )
-    console.print(table)
+    console.print(shown)
     loop = report.get("closed_loop")
     if loop:
         parts = [f"{t} {_fmt(loop[t]['failures_per_10km'], 1)}" for t in SIM_TRACKS if t in loop]

@@ -7,27 +7,25 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.table import Table
 
 from atn_data.errors import AtnDataError, OutputError
 from atn_data.safe_write import prepare_output_folder
-from cli.common import BAD_INPUT, console, progress, report_error, warn
+from cli.common import BAD_INPUT, NAME, NUMBER, console, progress, report_error, table, warn
 
 if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when importing
     from atn_data.importers import ImportJob, ImportResult
 
 
-def _summary(results: list[ImportResult]) -> None:
-    table = Table(title="import", show_header=True, header_style="bold")
-    for col in ("clip", "format", "frames", "messages", "skipped", "output"):
-        table.add_column(col)
+def _summary(results: list[ImportResult], out: Path) -> None:
+    """One row per clip; the output folder once below (each file is CLIP.mcap in it)."""
+    columns = [("clip", NAME), ("format", NAME)]
+    shown = table(*columns, *((c, NUMBER) for c in ("frames", "messages", "skipped")))
     for r in results:
         skipped = sum(r.skipped.values())
         status = "up to date" if r.up_to_date else str(r.frames)
-        table.add_row(
-            r.job.clip_id, r.job.format, status, str(r.messages), str(skipped), str(r.output)
-        )
-    console.print(table)
+        shown.add_row(r.job.clip_id, r.job.format, status, str(r.messages), str(skipped))
+    console.print(shown)
+    console.print(f"one MCAP per clip in {out}/ (CLIP.mcap)", highlight=False, soft_wrap=True)
 
 
 def _run_sequential(jobs: list[ImportJob], out: Path, options, overwrite: bool):
@@ -120,7 +118,7 @@ def import_(
         for line in r.warnings():
             warn(line)
     if results:
-        _summary(results)
+        _summary(results, out)
     if created and not any(out.iterdir()):
         out.rmdir()
     if errors or failed:

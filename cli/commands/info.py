@@ -7,13 +7,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.table import Table
 
 from atn_data.errors import AtnDataError, BadInputError
-from cli.common import BAD_INPUT, console, report_error
+from cli.common import BAD_INPUT, NAME, NUMBER, console, report_error, table
 
 if TYPE_CHECKING:  # numpy and the mcap reader: only when reading recordings
-    from atn_data.info import RecordingInfo
+    from atn_data.info import ChannelInfo, RecordingInfo
 
 
 def _recordings(path: Path) -> list[Path]:
@@ -27,25 +26,32 @@ def _recordings(path: Path) -> list[Path]:
     return [path]
 
 
+def _gaps(info: RecordingInfo, ch: ChannelInfo) -> str:
+    """The first three gaps of a channel, as seconds from the start of the recording."""
+    start = info.start_ns
+    text = ", ".join(
+        f"{g.duration_s:.2f} s at {(g.start_ns - start) / 1e9:.2f} s" for g in ch.gaps[:3]
+    )
+    return text + (f" (+{len(ch.gaps) - 3} more)" if len(ch.gaps) > 3 else "")
+
+
 def _show(info: RecordingInfo) -> None:
-    console.print(f"[bold]{info.path}[/bold]  duration {info.duration_s:.2f} s")
-    table = Table(show_header=True, header_style="bold")
-    for col in ("topic", "schema", "messages", "rate Hz", "gaps > 2 periods"):
-        table.add_column(col)
+    """The channels as a table that fits 80 columns (gap counts in it, the gaps below it)."""
+    console.print(f"[bold]{info.path}[/bold]  duration {info.duration_s:.2f} s", soft_wrap=True)
+    columns = (("topic", NAME), ("schema", NAME), ("messages", NUMBER), ("Hz", NUMBER))
+    shown = table(*columns, ("gaps", NUMBER))
     for ch in info.channels:
-        gaps = ", ".join(
-            f"{g.duration_s:.2f}s at {(g.start_ns - info.start_ns) / 1e9:.2f}s" for g in ch.gaps[:3]
-        )
-        if len(ch.gaps) > 3:
-            gaps += f" (+{len(ch.gaps) - 3} more)"
         rate = f"{ch.rate_hz:.2f}" if ch.rate_hz else "-"
-        table.add_row(ch.topic, ch.schema, str(ch.count), rate, gaps or "none")
-    console.print(table)
+        shown.add_row(ch.topic, ch.schema, str(ch.count), rate, str(len(ch.gaps)))
+    console.print(shown)
+    for ch in info.channels:
+        if ch.gaps:
+            console.print(f"gaps (> 2 periods) in {ch.topic}: {_gaps(info, ch)}", highlight=False)
     prov = info.provenance
     if prov:
         console.print(
             f"source: {prov['source_format']}  clip: {prov['clip_id']}  "
-            f"tool: atn-data {prov['tool_version']}  steer ratio: {prov['steer_ratio']}"
+            f"steer ratio: {prov['steer_ratio']}\ntool: atn-data {prov['tool_version']}"
         )
         for f in prov["source_files"]:
             console.print(f"  {f.get('name')}  sha256 {f.get('sha256', '')[:16]}…", highlight=False)
