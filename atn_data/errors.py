@@ -43,6 +43,16 @@ class UnknownFormatError(BadInputError):
     """The input is not one of the formats this tool reads."""
 
 
+class BadFieldError(BadInputError):
+    """A field holds the wrong type, shape or encoding (a 2-D signal, text where numbers
+    belong, bytes that are not UTF-8, a message of another schema)."""
+
+
+class UnsafePathError(BadInputError):
+    """A path the input names leaves its recording (a link outside it), or is no regular file
+    (a FIFO, a device), or is larger than such a file can be."""
+
+
 class NotARecordingError(BadInputError):
     """The file is not an MCAP file of this project's layout."""
 

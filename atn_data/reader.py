@@ -13,14 +13,16 @@ from pathlib import Path
 from typing import Any
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Schema
 
-from atn_data.errors import NoCameraError, NotARecordingError
+from atn_data.errors import BadFieldError, NoCameraError, NotARecordingError
 from atn_data.layout import (
     CAMERA_FRONT,
     CAMERA_TOPICS,
+    IMAGE_SCHEMA,
     IMAGE_TOPICS,
     JSON_TOPICS,
     PROVENANCE,
@@ -47,13 +49,60 @@ class Message:
     value: Any
 
 
+class PayloadError(ValueError):
+    """A message's bytes are not what its topic carries; callers name the file."""
+
+
+def decode_image(data: bytes) -> CompressedImage:
+    """A `foxglove.CompressedImage` payload, or PayloadError."""
+    try:
+        return CompressedImage.FromString(data)
+    except DecodeError as exc:
+        raise PayloadError(f"not a foxglove.CompressedImage ({exc})") from exc
+
+
+def decode_object(data: bytes) -> dict[str, Any]:
+    """A JSON-object payload (steering, kinematics, controls), or PayloadError."""
+    try:
+        obj = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise PayloadError(f"not UTF-8 (byte 0x{data[exc.start]:02x} at {exc.start})") from exc
+    except json.JSONDecodeError as exc:
+        raise PayloadError(f"not JSON ({exc.msg} at {exc.pos})") from exc
+    if not isinstance(obj, dict):
+        raise PayloadError(f"a JSON {type(obj).__name__}, not an object")
+    return obj
+
+
+def payload_error(path: Path, topic: str, log_time_ns: int, exc: PayloadError) -> BadFieldError:
+    """One line naming the file, the topic and the message's time."""
+    return BadFieldError(path, f"{topic} message at {log_time_ns} ns is {exc}")
+
+
 def decode_payload(topic: str, data: bytes) -> Any:
-    """Decode a message payload of the layout by its topic."""
+    """Decode a message payload of the layout by its topic (PayloadError if it is not one)."""
     if topic in IMAGE_TOPICS:
-        msg = CompressedImage()
-        msg.ParseFromString(data)
+        msg = decode_image(data)
         return Image(msg.data, msg.format)
-    return json.loads(data)
+    return decode_object(data)
+
+
+def check_channels(path: Path, summary: Any) -> None:
+    """Every channel of the layout's topics carries the layout's schema and encoding: a ROS
+    image on /camera/front, say, is refused here, before any payload is read."""
+    for ch in summary.channels.values():
+        schema = summary.schemas.get(ch.schema_id)
+        name = schema.name if schema is not None else ""
+        if ch.topic in IMAGE_TOPICS:
+            ok = ch.message_encoding == "protobuf" and name == IMAGE_SCHEMA
+            want = f"protobuf {IMAGE_SCHEMA}"
+        elif ch.topic in JSON_TOPICS:
+            ok, want = ch.message_encoding == "json", "json"
+        else:
+            continue
+        if not ok:
+            got = f"{ch.message_encoding} {name}".strip()
+            raise BadFieldError(path, f"{ch.topic} carries {got}, not {want}")
 
 
 class RecordingReader:
@@ -89,6 +138,7 @@ class RecordingReader:
         if summary is None or summary.statistics is None:
             raise NotARecordingError(self.path, "MCAP without a summary (truncated?)")
         self.summary = summary
+        check_channels(self.path, summary)
         self.channels = {ch.topic: ch for ch in summary.channels.values()}
         known = set(JSON_TOPICS) | set(IMAGE_TOPICS)
         if not self.channels.keys() & known:
@@ -152,7 +202,13 @@ class RecordingReader:
             for _schema, channel, message in self._reader.iter_messages(
                 topics=wanted, starting_at=start_ns, ending_before=end_ns, log_time_order=True
             ):
-                value = decode_payload(channel.topic, message.data) if decode else message.data
+                value = message.data
+                if decode:
+                    try:
+                        value = decode_payload(channel.topic, message.data)
+                    except PayloadError as exc:
+                        t = message.log_time
+                        raise payload_error(self.path, channel.topic, t, exc) from exc
                 yield Message(channel.topic, message.log_time, value)
         except (McapError, ValueError, EOFError, OSError) as exc:
             raise NotARecordingError(self.path, f"damaged MCAP data ({exc})") from exc

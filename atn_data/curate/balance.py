@@ -8,8 +8,7 @@ import math
 import numpy as np
 
 BINS = 21  # --balance bins: odd, so that "straight" is one bin
-BIN_CAP = 10.0  # most repeats a bin gets (the paper's largest factor)
-HIST_BINS = 20  # histograms in the report
+HIST_BINS = BINS  # histograms in the report: the bins that --balance bins equalises
 
 
 def paper_weights(steering_deg: np.ndarray) -> np.ndarray:
@@ -18,14 +17,17 @@ def paper_weights(steering_deg: np.ndarray) -> np.ndarray:
     return np.where(a > 10.0, 10.0, np.where(a > 5.0, 5.0, 1.0))
 
 
-def bin_weights(steering_deg: np.ndarray, bins: int = BINS, cap: float = BIN_CAP) -> np.ndarray:
-    """Histogram equalisation: every bin weighted up to the fullest one, at most `cap` times."""
+def bin_weights(steering_deg: np.ndarray, bins: int = BINS) -> np.ndarray:
+    """Histogram equalisation: each frame weighs (fullest bin's count / its bin's count), so
+    every occupied bin carries the same total weight, 1 / (occupied bins) of it all. Uncapped:
+    a cap (the paper's 10) left 90%-straight data still mostly straight. The fullest bin keeps
+    weight 1; a sparse bin's few frames repeat many times."""
     if not len(steering_deg):
         return np.ones(0)
     edges = hist_edges(steering_deg, bins)
     idx = np.clip(np.digitize(steering_deg, edges[1:-1]), 0, bins - 1)
     counts = np.bincount(idx, minlength=bins).astype(np.float64)
-    per_bin = np.minimum(cap, counts.max() / np.maximum(counts, 1.0))
+    per_bin = counts.max() / np.maximum(counts, 1.0)
     return np.round(per_bin[idx], 6)
 
 

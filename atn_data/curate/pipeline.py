@@ -261,7 +261,7 @@ def _balance_report(df: pl.DataFrame, mode: str) -> dict[str, Any]:
         "factor": round(weighted / n, 4) if n else 0.0,
         "rule": {
             "paper": "|steering| > 10 deg x10, > 5 deg x5",
-            "bins": f"{balance.BINS} bins, repeats capped at {balance.BIN_CAP:g}",
+            "bins": f"{balance.BINS} bins, each occupied one weighted to the fullest one's count",
             "none": "weight 1",
         }[mode],
     }

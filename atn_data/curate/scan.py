@@ -4,7 +4,6 @@ is a few numbers per frame, never an image."""
 
 from __future__ import annotations
 
-import json
 import math
 from array import array
 from collections.abc import Callable, Iterator
@@ -13,7 +12,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 
@@ -29,7 +27,13 @@ from atn_data.layout import (
     PROVENANCE,
     STEERING,
 )
-from atn_data.reader import RecordingReader
+from atn_data.reader import (
+    PayloadError,
+    RecordingReader,
+    decode_image,
+    decode_object,
+    payload_error,
+)
 
 ProgressFn = Callable[[int], None]
 SIGNAL_TOPICS = (STEERING, KINEMATICS, CONTROLS, LABELS)
@@ -141,9 +145,16 @@ class _Scanner:
         self.steering_frame: str | None = None
 
     def add(self, topic: str, t: int, data: bytes) -> bool:
-        """Take one message; True when it was a camera frame."""
+        """Take one message; True when it was a camera frame. A payload that is not what its
+        topic carries is one BadFieldError naming the file, topic and time."""
+        try:
+            return self._add(topic, t, data)
+        except PayloadError as exc:
+            raise payload_error(self.path, topic, t, exc) from exc
+
+    def _add(self, topic: str, t: int, data: bytes) -> bool:
         if topic == self.camera:
-            msg = CompressedImage.FromString(data)
+            msg = decode_image(data)
             self.times.append(t)
             self.luma.append(frame_luma(msg.data))
             fmt = msg.format.lower()
@@ -162,7 +173,7 @@ class _Scanner:
             self.labels.sample(t, (float(self.label_count),))
             self.label_count += 1
             return False
-        obj = json.loads(data)
+        obj = decode_object(data)
         if topic == STEERING:
             self._check_frame(obj.get("frame"))
             self.steering.sample(t, (_num(obj.get("angle_deg")),))

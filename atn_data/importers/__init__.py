@@ -3,6 +3,7 @@ the command line (a dataset root, a clip pair, a recording folder, a CSV) to imp
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -11,11 +12,14 @@ import h5py
 from atn_data.errors import BadInputError, UnknownFormatError
 from atn_data.importers.comma import import_comma
 from atn_data.importers.common import (
+    MAX_TABLE_BYTES,
     ImportJob,
     ImportOptions,
     ImportResult,
     ProgressFn,
+    check_source,
     is_current,
+    open_source,
     source_file_entry,
 )
 from atn_data.importers.udacity import LOG_NAME, import_udacity
@@ -145,9 +149,14 @@ def job_size(job: ImportJob) -> int:
     """Progress-bar units a job will report: log rows (Comma) or CSV rows (Udacity)."""
     if job.format == "comma":
         try:
+            check_source(job.sources["log"], "log")
             with h5py.File(job.sources["log"], "r") as f:
-                return len(f["times"]) if "times" in f else 0
-        except OSError:
+                return len(f["times"]) if isinstance(f.get("times"), h5py.Dataset) else 0
+        except (OSError, BadInputError):
             return 0
-    with open(job.sources["csv"], "rb") as f:
+    try:
+        fd = open_source(job.sources["csv"], limit=MAX_TABLE_BYTES)
+    except (OSError, BadInputError):
+        return 0  # the import itself reports what is wrong with it
+    with os.fdopen(fd, "rb") as f:
         return sum(1 for line in f if line.strip())

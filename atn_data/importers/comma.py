@@ -18,13 +18,21 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from atn_data.errors import MissingSignalError, NotHDF5Error, TruncatedFileError
+from atn_data.errors import (
+    BadFieldError,
+    BadInputError,
+    MissingSignalError,
+    NotHDF5Error,
+    TruncatedFileError,
+    UnsafePathError,
+)
 from atn_data.importers.common import (
     BackgroundHash,
     ImportJob,
     ImportOptions,
     ImportResult,
     ProgressFn,
+    check_source,
     encode_planes,
     make_provenance,
 )
@@ -44,11 +52,20 @@ LOG_BLOCK_ROWS = 1_000  # 10 s of log at 100 Hz per read: ~200 frames, 30 MB raw
 FRAME_SLICE = 128  # frames per read from X: ~20 MB
 ENCODE_WORKERS = 2
 BLOCKS_AHEAD = 2  # encoded blocks in flight: bounds memory to a few hundred frames
+MAX_TIME_S = 9.2e9  # times beyond this overflow int64 nanoseconds: bad times
+MAX_FRAME_INDEX = 2.0**53  # cam1_ptr beyond this cannot be an index (and overflows the cast)
 
 
 @contextmanager
 def open_h5(path: Path) -> Iterator[h5py.File]:
-    """Open an HDF5 file read-only, naming the file in the error when it is not one."""
+    """Open an HDF5 file read-only, naming the file in the error when it is not one (or is a
+    FIFO or device, which would hang or never end)."""
+    try:
+        check_source(path, "HDF5 file")
+    except UnsafePathError as exc:
+        raise NotHDF5Error(path, f"not an HDF5 file ({exc.problem})") from exc
+    except BadInputError as exc:
+        raise NotHDF5Error(path, "file not found") from exc
     try:
         f = h5py.File(path, "r")
     except FileNotFoundError as exc:
@@ -69,6 +86,18 @@ def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
     if not isinstance(obj, h5py.Dataset):
         raise MissingSignalError(path, f"no `{key}` dataset")
     return obj
+
+
+def _signal(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
+    """A log signal, checked to be what every reader of it assumes: numbers, one per row."""
+    ds = _dataset(f, key, path)
+    numeric = np.issubdtype(ds.dtype, np.number) or np.issubdtype(ds.dtype, np.bool_)
+    one_per_row = ds.ndim == 1 or (ds.ndim == 2 and ds.shape[1] == 1)
+    if not (numeric and one_per_row):
+        raise BadFieldError(
+            path, f"`{key}` must be one number per row, got {ds.dtype} of shape {ds.shape}"
+        )
+    return ds
 
 
 def _read(ds: h5py.Dataset, a: int, b: int, path: Path) -> np.ndarray:
@@ -96,21 +125,23 @@ class _Clip:
             raise MissingSignalError(
                 self.cam_path, f"`X` must be uint8 (N, 3, H, W), got {self.X.dtype} {self.X.shape}"
             )
-        self.required = {k: _dataset(log, k, self.log_path) for k in REQUIRED_LOG_KEYS}
+        self.required = {k: _signal(log, k, self.log_path) for k in REQUIRED_LOG_KEYS}
         self.optional = {
-            k: log[k] for k in OPTIONAL_LOG_KEYS if isinstance(log.get(k), h5py.Dataset)
+            k: _signal(log, k, self.log_path)
+            for k in OPTIONAL_LOG_KEYS
+            if isinstance(log.get(k), h5py.Dataset)
         }
         lengths = {k: len(ds) for k, ds in {**self.required, **self.optional}.items()}
         self.rows = min(lengths.values())
         self.short_keys = sorted(k for k, n in lengths.items() if n > self.rows)
 
     def block(self, a: int, b: int) -> dict[str, np.ndarray]:
-        out = {k: _read(ds, a, b, self.log_path) for k, ds in self.required.items()}
-        for k, ds in self.optional.items():
-            out[k] = np.asarray(_read(ds, a, b, self.log_path), dtype=np.float64).reshape(
-                b - a, -1
-            )[:, 0]
-        return out
+        """Rows a..b of every signal as float64 vectors."""
+        signals = {**self.required, **self.optional}
+        return {
+            k: np.asarray(_read(ds, a, b, self.log_path), dtype=np.float64).reshape(b - a)
+            for k, ds in signals.items()
+        }
 
 
 def import_comma(
@@ -192,9 +223,9 @@ def _plan_block(
     times = np.asarray(log["times"], dtype=np.float64)
     ptr = np.asarray(log["cam1_ptr"], dtype=np.float64)
     steer = np.asarray(log["steering_angle"], dtype=np.float64) / 10.0
-    ok_time = np.isfinite(times) & (times >= 0)
+    ok_time = np.isfinite(times) & (times >= 0) & (times < MAX_TIME_S)
     result.skipped["log rows with a bad time"] += int((~ok_time).sum())
-    valid_ptr = ok_time & np.isfinite(ptr) & (ptr >= 0)
+    valid_ptr = ok_time & np.isfinite(ptr) & (ptr >= 0) & (ptr < MAX_FRAME_INDEX)
     ptr_int = np.where(valid_ptr, ptr, -1).astype(np.int64)
     new_rows = _new_frame_rows(ptr_int, valid_ptr, seen_max)
     if len(new_rows):

@@ -4,6 +4,8 @@ that an output is already complete and current."""
 from __future__ import annotations
 
 import hashlib
+import os
+import stat
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -14,11 +16,16 @@ import cv2
 import numpy as np
 
 from atn_data import __version__
-from atn_data.errors import AtnDataError, BadInputError
+from atn_data.errors import AtnDataError, BadInputError, UnsafePathError
 from atn_data.layout import Provenance
 from atn_data.reader import RecordingReader
 
 ProgressFn = Callable[[int], None]
+# The most a source image can hold: a 320x160 frame is ~20 KB as JPEG; even an 8000x6000 PNG
+# fits. Bounds what one read takes whatever the file claims to be.
+MAX_IMAGE_BYTES = 64 * 1024 * 1024
+# A driving log or sidecar: one row per frame, ~200 bytes a row; a week of 15 Hz rows.
+MAX_TABLE_BYTES = 2 * 1024 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -61,17 +68,26 @@ class ImportResult:
     messages: int = 0
     skipped: Counter = field(default_factory=Counter)
     up_to_date: bool = False
+    undecodable: int = 0  # frames imported byte for byte that do not decode
 
     def warnings(self) -> list[str]:
-        return [f"{self.job.clip_id}: skipped {n} {why}" for why, n in sorted(self.skipped.items())]
+        clip = self.job.clip_id
+        lines = [f"{clip}: skipped {n} {why}" for why, n in sorted(self.skipped.items())]
+        if self.undecodable:
+            lines.append(
+                f"{self.job.clip_id}: {self.undecodable} of {self.frames} frames do not decode "
+                "(corrupt or truncated; imported as they are, curate drops them as bad_image)"
+            )
+        return lines
 
 
-def sha256_file(path: Path, chunk: int = 4 * 1024 * 1024) -> str:
-    """Streaming sha256 of a file through one reused buffer (no new bytes object per read)."""
+def sha256_file(path: Path, chunk: int = 4 * 1024 * 1024, root: Path | None = None) -> str:
+    """Streaming sha256 of a file through one reused buffer (no new bytes object per read);
+    opened through `open_source` (no FIFO, device, or link out of `root`)."""
     h = hashlib.sha256()
     buf = bytearray(chunk)
     view = memoryview(buf)
-    with open(path, "rb", buffering=0) as f:
+    with os.fdopen(open_source(path, root), "rb", buffering=0) as f:
         while n := f.readinto(buf):
             h.update(view[:n])
     return h.hexdigest()
@@ -159,6 +175,55 @@ def encode_planes(chw_rgb: np.ndarray, options: ImportOptions) -> bytes:
     if not ok:
         raise RuntimeError("OpenCV failed to encode a frame")
     return buf.tobytes()
+
+
+def open_source(path: Path, root: Path | None = None, limit: int | None = None) -> int:
+    """Open a source file for reading, the one way importers do: resolved, refused when it
+    leaves `root` (a link outside the recording), when it is no regular file (FIFO, device:
+    opened non-blocking so a FIFO cannot hang) or when it is larger than `limit`. Returns a
+    file descriptor; raises FileNotFoundError for a missing file, UnsafePathError otherwise."""
+    real = path.resolve()
+    if root is not None and not real.is_relative_to(root.resolve()):
+        raise UnsafePathError(path, "links outside the recording folder")
+    fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise UnsafePathError(path, kind)
+        if limit is not None and st.st_size > limit:
+            raise UnsafePathError(path, f"larger than {limit // (1024 * 1024)} MB")
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def read_source(path: Path, root: Path | None = None, limit: int = MAX_IMAGE_BYTES) -> bytes:
+    """All bytes of a source file opened through `open_source`, never more than `limit`."""
+    fd = open_source(path, root, limit)
+    with os.fdopen(fd, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise UnsafePathError(path, f"larger than {limit // (1024 * 1024)} MB")
+    return data
+
+
+def check_source(path: Path, what: str, root: Path | None = None) -> None:
+    """A source file that exists and is a regular file inside `root` (or one BadInputError)."""
+    try:
+        os.close(open_source(path, root))
+    except FileNotFoundError as exc:
+        raise BadInputError(path, f"{what} not found") from exc
+    except PermissionError as exc:
+        raise BadInputError(path, f"{what} cannot be read (permission denied)") from exc
+
+
+def jpeg_decodes(data: bytes) -> bool:
+    """Whether a frame decodes, judged as curate judges it (1/8 scale, OpenCV)."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+    return img is not None
 
 
 def require_exists(path: Path, what: str) -> None:

@@ -15,18 +15,26 @@ import hashlib
 import itertools
 import re
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
+from typing import TextIO
 
 import numpy as np
 
-from atn_data.errors import EmptyRecordingError, MissingSignalError
+from atn_data.errors import BadFieldError, EmptyRecordingError, MissingSignalError, UnsafePathError
 from atn_data.importers.common import (
+    MAX_TABLE_BYTES,
     ImportJob,
     ImportOptions,
     ImportResult,
     ProgressFn,
+    check_source,
+    jpeg_decodes,
     make_provenance,
+    open_source,
+    read_source,
+    sha256_file,
     source_file_entry,
 )
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, LABELS, RecordingWriter
@@ -151,12 +159,35 @@ def resolve_image(raw: str, rec_dir: Path, folder: str = "IMG") -> tuple[Path | 
     return rec_dir / folder / name, None
 
 
+@contextmanager
+def _table(path: Path, errors: str = "strict") -> Iterator[TextIO]:
+    """A CSV of the recording opened safely (regular file, bounded), its csv.Error and bad
+    UTF-8 turned into one BadFieldError naming the file and the line."""
+    fd = open_source(path, path.parent, MAX_TABLE_BYTES)
+    with open(fd, newline="", encoding="utf-8-sig", errors=errors) as f:
+        try:
+            yield f
+        except csv.Error as exc:
+            raise BadFieldError(path, f"not a well-formed CSV near line {_line(f)}: {exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise BadFieldError(
+                path, f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} near line {_line(f)})"
+            ) from exc
+
+
+def _line(f: TextIO) -> str:
+    """The line a csv reader had reached, when known."""
+    return str(getattr(f, "line_num", "?"))
+
+
 def _rows(csv_path: Path, result: ImportResult) -> list[Row]:
     """Sound rows of the log in time order; counts what it skips in `result.skipped`."""
     rec_dir = csv_path.parent
     rows: list[Row] = []
-    with open(csv_path, newline="", encoding="utf-8-sig", errors="replace") as f:
-        for n, fields in enumerate(csv.reader(f, skipinitialspace=True)):
+    with _table(csv_path, errors="replace") as f:
+        reader = csv.reader(f, skipinitialspace=True)
+        for n, fields in enumerate(reader):
+            f.line_num = reader.line_num  # type: ignore[attr-defined] - for error messages
             if not fields or all(not x.strip() for x in fields):
                 continue
             if n == 0 and fields[0].strip().lower() == "center":
@@ -191,7 +222,9 @@ def _parse_row(fields: list[str], rec_dir: Path, result: ImportResult) -> Row | 
     return Row(t, (images[0], images[1], images[2]), *numbers)
 
 
-def _float_or_none(text: str) -> float | None:
+def _float_or_none(text: str | None) -> float | None:
+    if not isinstance(text, str):
+        return None
     text = text.strip()
     if not text:
         return None
@@ -201,17 +234,22 @@ def _float_or_none(text: str) -> float | None:
         return None
 
 
-def _sidecar(rec_dir: Path) -> dict[str, Truth]:
-    """Ground truth by centre image name, from the built-in simulator's sidecar if present."""
+def _sidecar(rec_dir: Path, result: ImportResult) -> dict[str, Truth]:
+    """Ground truth by centre image name, from the built-in simulator's sidecar if present;
+    rows of the wrong length are skipped and counted."""
     path = rec_dir / SIDECAR_NAME
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return {}
     out: dict[str, Truth] = {}
-    with open(path, newline="", encoding="utf-8") as f:
+    with _table(path) as f:
         reader = csv.DictReader(f)
         if reader.fieldnames is None or "image" not in reader.fieldnames:
             raise MissingSignalError(path, "sidecar without an `image` column")
         for rec in reader:
+            f.line_num = reader.line_num  # type: ignore[attr-defined] - for error messages
+            if None in rec or None in rec.values() or not rec["image"].strip():
+                result.skipped["sidecar rows of the wrong length"] += 1
+                continue
             label = None
             if rec.get("label"):
                 label, _ = resolve_image(rec["label"], rec_dir, folder="LABELS")
@@ -230,11 +268,16 @@ def folder_entry(folder: Path) -> dict[str, object] | None:
     if not folder.is_dir():
         return None
     h = hashlib.sha256()
-    files = sorted(p for p in folder.iterdir() if p.is_file())
-    for p in files:
+    files = 0
+    for p in sorted(folder.iterdir()):
+        try:
+            digest = sha256_file(p, root=folder.parent)
+        except (UnsafePathError, OSError):
+            continue  # not a file the import would read: links outside, FIFOs, folders
         h.update(p.name.encode() + b"\0")
-        h.update(hashlib.sha256(p.read_bytes()).digest())
-    return {"name": f"{folder.name}/", "files": len(files), "sha256": h.hexdigest()}
+        h.update(bytes.fromhex(digest))
+        files += 1
+    return {"name": f"{folder.name}/", "files": files, "sha256": h.hexdigest()}
 
 
 def source_files(job: ImportJob) -> list[dict[str, object]]:
@@ -254,9 +297,15 @@ def _read_image(path: Path | None, result: ImportResult, kind: str) -> bytes | N
     if path is None:
         return None
     try:
-        data = path.read_bytes()
-    except (FileNotFoundError, IsADirectoryError):
+        data = read_source(path, root=path.parent.parent)
+    except FileNotFoundError:
         result.skipped[f"missing {kind} images"] += 1
+        return None
+    except UnsafePathError as exc:
+        result.skipped[f"{kind} images refused ({exc.problem})"] += 1
+        return None
+    except OSError as exc:
+        result.skipped[f"{kind} images that cannot be read ({exc.strerror})"] += 1
         return None
     magic = b"\xff\xd8" if kind != "label" else b"\x89PNG"
     if not data.startswith(magic):
@@ -275,12 +324,13 @@ def import_udacity(
     """Import one recording folder into `out_path` (atomically). JPEGs pass through untouched."""
     csv_path = job.sources["csv"]
     result = ImportResult(job=job, output=out_path)
+    check_source(csv_path, "driving log", root=csv_path.parent)
     if csv_path.stat().st_size == 0:
         raise EmptyRecordingError(csv_path, "empty CSV")
     rows = _rows(csv_path, result)
     if not rows:
         raise EmptyRecordingError(csv_path, f"no usable rows ({_describe(result)})")
-    truth = _sidecar(csv_path.parent)
+    truth = _sidecar(csv_path.parent, result)
     times: list[int] = []
     with RecordingWriter(out_path) as writer:
         for row in _progress(rows, progress):
@@ -332,6 +382,8 @@ def _write_row(
     front = _read_image(row.images[0], result, "center")
     if front is None:
         return False
+    if not jpeg_decodes(front):
+        result.undecodable += 1
     t = row.time_ns
     writer.image(CAMERA_FRONT, t, front, "jpeg")
     for i, topic in CAMERAS[1:]:

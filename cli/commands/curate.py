@@ -10,7 +10,7 @@ from rich.progress import Progress, TaskID
 
 from atn_data.curate.config import DEFAULT_TEST_FRACTION, CurateConfig
 from atn_data.errors import NoUsableInputError
-from cli.common import BAD_INPUT, console, progress, report_error
+from cli.common import BAD_INPUT, console, progress, report_error, warn
 
 
 class _Bar:
@@ -50,7 +50,12 @@ def curate_cmd(
         float, typer.Option("--max-steer-deg", help="Invalid: |steering| above this (deg).")
     ] = 90.0,
     balance: Annotated[
-        str, typer.Option("--balance", help="paper (x10 >10 deg, x5 >5 deg) | bins | none.")
+        str,
+        typer.Option(
+            "--balance",
+            help="paper (x10 >10 deg, x5 >5 deg) | bins (each occupied steering bin of 21 the "
+            "same total weight) | none.",
+        ),
     ] = "paper",
     test_fraction: Annotated[
         float, typer.Option("--test-fraction", help="Share of kept frames for test.")
@@ -117,8 +122,25 @@ def curate_cmd(
         report_error(err)
     console.print(result.summary.rstrip(), highlight=False, markup=False, soft_wrap=True)
     console.print(f"wrote {out}/manifest.parquet, report.json, summary.txt", highlight=False)
+    for line in dropped_whole(result.report):
+        warn(line)
     if result.errors:
         raise typer.Exit(BAD_INPUT)
+
+
+def dropped_whole(report: dict) -> list[str]:
+    """One line per input none of whose frames was kept, with the reasons, so a clip lost to
+    unreadable frames is said on the terminal and not only in report.json."""
+    lines = []
+    for inp in report["inputs"]:
+        if inp["frames"] and not inp["kept_frames"]:
+            why: dict[str, int] = {}
+            for st in report["dropped"]:
+                if st["clip"] == inp["clip"]:
+                    why[st["reason"]] = why.get(st["reason"], 0) + st["frames"]
+            reasons = ", ".join(f"{r} {n}" for r, n in sorted(why.items()) if n) or "filters"
+            lines.append(f"{inp['path']}: all {inp['frames']} frames dropped ({reasons})")
+    return lines
 
 
 def register(app: typer.Typer) -> None:

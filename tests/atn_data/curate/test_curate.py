@@ -230,7 +230,7 @@ def test_balance_weights(comma, recs, tmp_path):
     assert sum(bal["after"]) == pytest.approx(want.sum())
     curate([recs["a"], recs["b"]], tmp_path / "bins", CurateConfig(balance="bins", test_fraction=0))
     w = read_manifest(tmp_path / "bins")["weight"].to_numpy()
-    assert w.min() == 1.0 and w.max() <= 10.0 and len(np.unique(w)) > 2
+    assert w.min() == 1.0 and len(np.unique(w)) > 2  # equal shares: test_balance.py
     curate([recs["b"]], tmp_path / "none", CurateConfig(balance="none"))
     assert (read_manifest(tmp_path / "none")["weight"] == 1.0).all()
 

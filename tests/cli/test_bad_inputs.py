@@ -1,0 +1,38 @@
+"""Malformed inputs through the real entry point: one line each naming the file, exit 2, and
+the good input given beside them still imported or shown."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from tests.fixtures.bad_recordings import BAD_RECORDINGS, write_bad_payload
+from tests.fixtures.sources import write_udacity_recording
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_RECORDINGS))
+def test_view_reports_a_bad_recording_and_shows_the_good_one(kind, tmp_path, run_cli):
+    make, message = BAD_RECORDINGS[kind]
+    bad = make(tmp_path / f"{kind}.mcap")
+    good = write_bad_payload(tmp_path / "good.mcap", frames=6)
+    r = run_cli("-q", "view", bad, good, "--save", tmp_path / "v.rrd")
+    assert r.code == 2 and "Traceback" not in r.err
+    errors = [ln for ln in r.err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and str(bad) in errors[0] and message in errors[0], r.err
+    assert (tmp_path / "v.rrd").exists()
+
+
+def test_import_bad_recordings_beside_a_good_one(tmp_path, run_cli):
+    write_udacity_recording(tmp_path / "runs" / "good", rows=4)
+    (tmp_path / "runs" / "folder-log" / "driving_log.csv").mkdir(parents=True)
+    write_udacity_recording(tmp_path / "runs" / "fifo-image", rows=4)
+    img = sorted((tmp_path / "runs" / "fifo-image" / "IMG").glob("center_*"))[0]
+    img.unlink()
+    os.mkfifo(img)
+    r = run_cli("-q", "import", tmp_path / "runs", "--out", tmp_path / "rec")
+    assert r.code == 2 and "Traceback" not in r.err
+    errors = [ln for ln in r.err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "folder-log/driving_log.csv: a folder" in errors[0], r.err
+    assert "fifo-image: skipped 1 center images refused (not a regular file)" in r.err
+    assert sorted(p.name for p in (tmp_path / "rec").iterdir()) == ["fifo-image.mcap", "good.mcap"]
