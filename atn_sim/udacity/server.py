@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import signal
 import socket
 import threading
 import time
@@ -43,6 +44,7 @@ Policy = Callable[[np.ndarray, dict], float]
 # Above this a websocket frame is refused and its connection closed (eventlet's default is
 # 8 MiB); large enough that an oversized image arrives and is refused with a warning instead.
 DEFAULT_MAX_FRAME_BYTES = 32 << 20
+SHUTDOWN_GRACE_S = 1.0  # the most a stop waits on clients after the recordings are closed
 
 
 @dataclass(frozen=True)
@@ -265,14 +267,15 @@ class DriveServer:
                 # socketio 4.6 lets a packet that is not JSON escape as a traceback; one line
                 try:
                     return super()._handle_eio_message(sid, data)
-                except ValueError as exc:
+                except Exception as exc:  # noqa: BLE001 - any malformed packet (a bare 42)
                     text = data if isinstance(data, str) else repr(data)
-                    log.warning("%s: undecodable packet skipped (%s): %.60s", sid, exc, text)
+                    why = f"{type(exc).__name__}: {exc}"
+                    log.warning("%s: undecodable packet skipped (%s): %.60s", sid, why, text)
 
         sio = _Server(
             async_mode="eventlet",
             async_handlers=False,  # lock-step: one handler at a time, in arrival order
-            monitor_clients=False,  # each send checks the client's ping age already
+            monitor_clients=True,  # drop clients that vanished without closing (no pings)
             logger=False,
             engineio_logger=False,
         )
@@ -289,15 +292,16 @@ class DriveServer:
         with self._lock:
             self.pilots[sid] = self.make_pilot()
             n = len(self.pilots)
-        log.info("simulator connected (%s)", environ.get("QUERY_STRING", ""))
-        if n > 1:
-            log.warning("%d simulators connected: they share one policy's state", n)
+        log.info("simulator connected (%s), %d now", environ.get("QUERY_STRING", ""), n)
 
     def _on_disconnect(self, sid: str) -> None:
         with self._lock:
             pilot = self.pilots.pop(sid, None)
         if pilot is not None:
-            pilot.close()
+            try:
+                pilot.close()
+            except Exception as exc:  # noqa: BLE001 - one line; the other pilots still close
+                log.error("could not finish the recording of %s: %s", sid, exc)
             self.closed.append(pilot)
             log.info(
                 "simulator disconnected after %d frames (%d manual, %d skipped)",
@@ -332,17 +336,53 @@ class DriveServer:
         log.info("listening on %s:%d", self.host, self.port)
         if ready is not None:
             ready.set()
+        signals = _StopSignals()
         try:
-            while not server.dead and not (stop is not None and stop.is_set()):
+            while not server.dead and not signals.caught and not (stop and stop.is_set()):
                 eventlet.sleep(0.05)
         except KeyboardInterrupt:
             pass
         finally:
-            sio.eio.disconnect()
-            for sid in list(self.pilots):
-                self._on_disconnect(sid)
+            signals.restore()
+            self._shutdown(sio, pool, server, sock)
+
+    def _shutdown(self, sio, pool, server, sock) -> None:
+        """Recordings first (complete up to the last frame whatever the network does next),
+        then a bounded goodbye to the clients: a half-open one cannot hold the exit."""
+        with self._lock:
+            sids = list(self.pilots)
+        for sid in sids:
+            self._on_disconnect(sid)
+        with eventlet.Timeout(SHUTDOWN_GRACE_S, False):
+            for sid in list(sio.eio.sockets):
+                try:
+                    sio.eio.disconnect(sid)
+                except Exception:  # noqa: BLE001, S110 - a client already gone
+                    pass
             eventlet.sleep(0.05)  # let writers flush the CLOSE packets
-            for gt in list(pool.coroutines_running):
-                gt.kill()
-            server.kill()
-            sock.close()
+        for gt in list(pool.coroutines_running):
+            gt.kill()
+        server.kill()
+        sock.close()
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM only set a flag the serve loop polls: raised as KeyboardInterrupt
+    they would land in whichever green thread runs (a traceback, and the server runs on)."""
+
+    def __init__(self) -> None:
+        self.caught = False
+        self._previous: dict[int, Any] = {}
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._catch)
+
+    def _catch(self, signum: int, _frame: object) -> None:
+        self.caught = True
+        log.info("stopping on %s", signal.Signals(signum).name)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}

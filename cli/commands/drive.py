@@ -75,11 +75,14 @@ def drive(
     recorders: list[DriveRecorder] = []
 
     def make_pilot() -> Pilot:
+        """Each connection its own policy state (previous frame, LSTM), sharing the weights:
+        a new simulator must not reset the one already driving."""
+        own = Policy(policy.model, policy.cfg, policy.run_config)
         if record is None:
-            return Pilot(policy, config)
+            return Pilot(own, config)
         params = {"run": str(run), "speed_mph": speed, "kp": config.kp, "ki": config.ki}
         recorders.append(DriveRecorder(record, model_id, params))
-        return Pilot(policy, config, recorders[-1])
+        return Pilot(own, config, recorders[-1])
 
     _log_to_terminal()
     _stop_on_sigterm()
