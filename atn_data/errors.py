@@ -90,3 +90,8 @@ class OutputError(AtnDataError):
     def __reduce__(self):
         """Rebuild from (path, problem) so errors cross process pools intact."""
         return (type(self), (self.path, self.problem))
+
+
+class OutputExistsError(OutputError):
+    """The output folder holds an earlier result made from other inputs or options: replacing
+    it would lose that work, so it takes an explicit --overwrite."""

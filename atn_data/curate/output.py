@@ -5,13 +5,16 @@ finished-looking shard or manifest under the name the user gave."""
 from __future__ import annotations
 
 import fnmatch
+import json
 import os
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-from atn_data.errors import BadInputError, OutputError
+from atn_data.curate.report import REPORT_NAME
+from atn_data.errors import BadInputError, OutputError, OutputExistsError
 from atn_data.safe_write import (
     clear_stale,
     commit,
@@ -38,6 +41,32 @@ def check_output(out: Path) -> None:
     if foreign:
         raise BadInputError(
             out, f"output folder holds files curate did not write ({sorted(foreign)[0]}, ...)"
+        )
+
+
+def _request(inputs: list[str], parameters: dict[str, Any]) -> dict[str, Any]:
+    """What decides a curate result: the inputs named (resolved) and every parameter."""
+    named = sorted(str(Path(p).resolve()) for p in inputs)
+    return {"inputs": named, "parameters": json.loads(json.dumps(parameters, sort_keys=True))}
+
+
+def check_replaceable(
+    out: Path, inputs: list[Path], parameters: dict[str, Any], overwrite: bool
+) -> None:
+    """Refuse, before any work, to replace an earlier curate result in `out` made from other
+    inputs or options unless `overwrite`: that would lose it without a word. The same inputs
+    and options again are curated again (the inputs' content may have changed)."""
+    earlier = out / REPORT_NAME
+    if overwrite or not earlier.is_file():
+        return
+    try:
+        old = json.loads(earlier.read_text(encoding="utf-8"))
+        same = _request(old["inputs_given"], old["parameters"]) == _request(inputs, parameters)
+    except (OSError, ValueError, KeyError, TypeError):
+        same = False
+    if not same:
+        raise OutputExistsError(
+            out, "holds a curate result from other inputs or options; --overwrite replaces it"
         )
 
 

@@ -19,7 +19,7 @@ from atn_data.curate import balance
 from atn_data.curate.config import CurateConfig
 from atn_data.curate.filters import GAP_FACTOR, SMOOTH_S, ClipFilter, filter_clip
 from atn_data.curate.manifest import COLUMNS, write_manifest
-from atn_data.curate.output import check_output, staged_output
+from atn_data.curate.output import check_output, check_replaceable, staged_output
 from atn_data.curate.report import dropped_totals, write_report
 from atn_data.curate.scan import IMAGE_FORMATS, ClipScan, scan_recording
 from atn_data.curate.shards import AUX_IMAGES, Locations, ShardSet
@@ -283,17 +283,10 @@ def _report(
     kept_counts = dict(df.group_by("clip", maintain_order=True).len().iter_rows())
     total_s = sum(s.frames * period_s[s.clip_id] for s in scans)
     kept_s = sum(n * period_s[c] for c, n in kept_counts.items())
-    params = cfg.as_parameters()
-    params.update(
-        min_speed_mps=round(cfg.min_speed_mps, 6),
-        time_block_s=TIME_BLOCK_S,
-        gap_factor=GAP_FACTOR,
-        smooth_s=SMOOTH_S,
-    )
     return {
         "tool_version": __version__,
         "inputs_given": [str(p) for p in inputs],
-        "parameters": params,
+        "parameters": _parameters(cfg),
         "steering_frame": steering_frame,
         "inputs": [
             {
@@ -333,14 +326,32 @@ def _report(
     }
 
 
+def _parameters(cfg: CurateConfig) -> dict[str, Any]:
+    """The configuration with the constants that also shape the output, as the report has it."""
+    params = cfg.as_parameters()
+    params.update(
+        min_speed_mps=round(cfg.min_speed_mps, 6),
+        time_block_s=TIME_BLOCK_S,
+        gap_factor=GAP_FACTOR,
+        smooth_s=SMOOTH_S,
+    )
+    return params
+
+
 def curate(
-    inputs: list[Path], out: Path, cfg: CurateConfig, progress: Progress | None = None
+    inputs: list[Path],
+    out: Path,
+    cfg: CurateConfig,
+    progress: Progress | None = None,
+    overwrite: bool = False,
 ) -> CurateResult:
     """Curate `inputs` (recordings or folders of them) into `out`. Bad inputs are skipped and
     returned in `errors`; raises NoUsableInputError when none is left, MixedSteeringFramesError
-    when the inputs mix steering frames (nothing is written then)."""
+    when the inputs mix steering frames, OutputExistsError when `out` holds a result of other
+    inputs or options and not `overwrite` (nothing is written then)."""
     progress = progress or _Silent()
     check_output(out)
+    check_replaceable(out, inputs, _parameters(cfg), overwrite)
     paths, errors = expand_inputs(inputs, out)
     scans, scan_errors = _scan_all(paths, progress, cfg.side_cameras)
     errors.extend(scan_errors)

@@ -81,6 +81,14 @@ def curate_cmd(
             "--side-cameras uses them; about 3x the shard bytes).",
         ),
     ] = True,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace an earlier result in --out made from other inputs or options "
+            "(without it, curate refuses: exit 2).",
+        ),
+    ] = False,
 ) -> None:
     """Curate recordings into filtered, split, balanced training shards.
 
@@ -90,6 +98,8 @@ def curate_cmd(
     for `atn-data train --side-cameras` unless --no-side-cameras.
 
     Bad inputs are reported one line each (exit code 2) and the others are still curated.
+    An --out folder holding a result of other inputs or options is kept unless --overwrite;
+    the same inputs and options again are curated again (the recordings may have changed).
 
     Example: atn-data curate rec/ --out shards --min-speed 10 --test-clips 'suburb-*,mountain-*'
     """
@@ -113,7 +123,7 @@ def curate_cmd(
         raise typer.BadParameter(str(exc)) from exc
     try:
         with progress() as bar:
-            result = curate(inputs, out, cfg, _Bar(bar))
+            result = curate(inputs, out, cfg, _Bar(bar), overwrite=overwrite)
     except NoUsableInputError as exc:
         for err in exc.errors:
             report_error(err)

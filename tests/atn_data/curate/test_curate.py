@@ -301,7 +301,7 @@ def test_crash_midway_leaves_nothing_finished(recs, tmp_path, monkeypatch):
 
     monkeypatch.setattr(shards_mod, "_write_frame", failing)
     with pytest.raises(OSError, match="disk full"):
-        curate([recs["a"], recs["b"]], out, CFG)
+        curate([recs["a"], recs["b"]], out, CFG, overwrite=True)
     assert _files(out) == before  # the earlier output is untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shards"]  # no partial folder left
     calls["n"] = 0
