@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -16,15 +18,20 @@ from cli.common import err_console
 EXIT_CANNOT_LISTEN = 1
 
 
-def _log_to_terminal() -> None:
-    """The server's connection notes and warnings, one line each, on stderr (once per process)."""
+@contextmanager
+def _log_to_terminal() -> Iterator[None]:
+    """The server's connection notes and warnings, one line each, on stderr while the command
+    serves; detached after, so a process that goes on (a test run) gets no stray lines."""
     logger = logging.getLogger("atn_sim.udacity")
-    if any(getattr(h, "_atn_drive", False) for h in logger.handlers):
-        return
     handler = RichHandler(console=err_console, show_path=False, rich_tracebacks=False)
-    handler._atn_drive = True
+    level = logger.level
     logger.setLevel(logging.INFO)
     logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def _stop_on_sigterm() -> None:
@@ -84,14 +91,14 @@ def drive(
         recorders.append(DriveRecorder(record, model_id, params))
         return Pilot(own, config, recorders[-1])
 
-    _log_to_terminal()
     _stop_on_sigterm()
     server = DriveServer(make_pilot, host=host, port=port)
     err_console.print(
         f"{model_id}: waiting for the simulator on {host}:{port} (Ctrl-C to stop)", highlight=False
     )
     try:
-        server.serve()
+        with _log_to_terminal():
+            server.serve()
     except OSError as exc:
         err_console.print(f"[red]error:[/red] cannot listen on {host}:{port}: {exc.strerror}")
         raise typer.Exit(EXIT_CANNOT_LISTEN) from None
