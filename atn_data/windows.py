@@ -413,6 +413,10 @@ class WindowDataset:
         whole += rng.random(len(whole)) < (self.weights - whole)
         return rng.permutation(np.repeat(np.arange(len(whole)), whole))
 
+    def window_kinematics(self) -> tuple[np.ndarray, np.ndarray]:
+        """Kinematics values and presence mask, (windows, 4), of each window's last frame."""
+        return self._kin[self._ends], self._kin_mask[self._ends]
+
     def frame_rows(self) -> pl.DataFrame:
         """One row per window, in dataset order (clip, time): the manifest row of its last
         frame plus `window` (the dataset index), for evaluation in order."""

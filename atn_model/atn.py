@@ -38,6 +38,9 @@ class ATN(nn.Module):
         self.lstm = nn.LSTM(rnn_in, cfg.lstm_hidden, batch_first=True) if cfg.lstm else None
         head_in = cfg.lstm_hidden if cfg.lstm else rnn_in
         self.head = mlp((head_in, *cfg.head, 1))
+        # Inputs of the CNN replaced by an uninformative value at evaluation, to measure how much
+        # the model relies on each (`atn_model.evaluate.reliance`): image, segmentation, flow.
+        self.knockout: frozenset[str] = frozenset()
         self.register_buffer("kin_center", torch.tensor(cfg.kin_center), persistent=False)
         self.register_buffer("kin_scale", torch.tensor(cfg.kin_scale), persistent=False)
 
@@ -61,26 +64,38 @@ class ATN(nn.Module):
         cfg = self.cfg
         img = preprocess.images(frames, cfg, self.imagenet)
         size = img.shape[-2:]
-        parts, out = [img], {}
+        parts, out = [self._knocked("image", img)], {}
         if self.segnet is not None:
             logits = self.segnet(preprocess.rescale(img, cfg.seg_scale))
             out["seg_logits"] = logits
-            parts.append(preprocess.resize(torch.softmax(logits, dim=1), size))
+            probs = preprocess.resize(torch.softmax(logits, dim=1), size)
+            parts.append(self._knocked("segmentation", probs))
         if self.flownet is not None:
             prev = frames if prev_frames is None else prev_frames
             prev_img = preprocess.images(prev, cfg, self.imagenet)
             pair = preprocess.rescale(torch.cat([prev_img, img], dim=1), cfg.flow_net_scale)
             flow = preprocess.resize(self.flownet(pair), size)
             out["flow"] = flow
-            parts.append(preprocess.stabilise(flow) if cfg.flow_stabilise else flow)
+            parts.append(self._knocked("flow", self._stable(flow)))
         elif cfg.flow == "dis":
             if flow_px is None:
                 raise ValueError("this model takes DIS flow: the window reader needs flow=True")
-            flow = preprocess.flow(flow_px, cfg)
-            parts.append(preprocess.stabilise(flow) if cfg.flow_stabilise else flow)
+            parts.append(self._knocked("flow", self._stable(preprocess.flow(flow_px, cfg))))
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
         out["features"] = self.backbone(x)
         return out
+
+    def _stable(self, flow: Tensor) -> Tensor:
+        return preprocess.stabilise(flow) if self.cfg.flow_stabilise else flow
+
+    def _knocked(self, name: str, x: Tensor) -> Tensor:
+        """`x`, or its uninformative stand-in when `name` is knocked out: a grey image, equal
+        class probabilities, no motion."""
+        if name not in self.knockout:
+            return x
+        if name == "segmentation":
+            return torch.full_like(x, 1.0 / x.shape[1])
+        return torch.zeros_like(x)
 
     # -- per window ---------------------------------------------------------------------------
 

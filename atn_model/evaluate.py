@@ -19,18 +19,23 @@ import numpy as np
 import torch
 from torch import nn
 
+import schemas
 from atn_data.errors import BadInputError, EmptyRecordingError
 from atn_data.layout import Provenance, RecordingWriter
 from atn_data.windows import WindowDataset
-from atn_model import metrics, reproducibility
+from atn_model import metrics, preprocess, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
-from atn_model.config import ModelConfig
+from atn_model.config import KINEMATICS_INPUTS, ModelConfig
 from atn_model.policy import Stepper
 from atn_model.train import batch_loader
 
 T = TypeVar("T")
 Track = Callable[[Iterable[T], str, int], Iterator[T]]
 SIM_TRACKS = ("desert", "suburb", "mountain")
+# What `reliance` knocks out one at a time: the CNN's stacked inputs, each kinematics value and
+# the previous steering.
+CNN_INPUTS = frozenset({"image", "segmentation", "flow"})
+RELIANCE_INPUTS = ("image", "segmentation", "flow", *KINEMATICS_INPUTS, "prev_steering")
 # Closed-loop command rate of a run that does not record its data's frame rate (the paper's
 # system ran at 10 Hz).
 DEFAULT_CONTROL_HZ = 10.0
@@ -60,6 +65,8 @@ class EvalConfig:
     seed: int = 0
     log_predictions: bool = True
     device: str = "cpu"
+    reliance: bool = False  # score again with each input knocked out (one pass per input)
+    segmentation_frames: int = 120  # labelled frames per track for the segmentation scores
 
 
 @dataclass
@@ -90,8 +97,12 @@ def predict_recorded(
     batch_size: int = 64,
     workers: int = 0,
     track: Track = _no_track,
+    knockout: frozenset[str] = frozenset(),
+    seed: int = 0,
 ) -> Predictions:
-    """Stream the model through every contiguous stretch of a split, in time order."""
+    """Stream the model through every contiguous stretch of a split, in time order. Inputs
+    named in `knockout` are made uninformative (`reliance`): CNN inputs replaced, a
+    kinematics value taken from another frame of the split, the previous steering hidden."""
     ds = WindowDataset(shards, split=split, window=1, flow=cfg.uses_dis_flow, labels=False)
     if ds.steering_frame and ds.steering_frame != cfg.steering_frame:
         raise BadInputError(
@@ -101,15 +112,36 @@ def predict_recorded(
         )
     if len(ds) == 0:
         raise EmptyRecordingError(shards, f"split {split!r} has no frames")
+    stepper = Stepper(model, cfg, without_prev="prev_steering" in knockout)
+    shuffled = _shuffled_kinematics(ds, knockout, seed)
+    if hasattr(model, "knockout"):
+        model.knockout = frozenset(knockout) & CNN_INPUTS
+    try:
+        return _stream(model, cfg, ds, batch_size, workers, track, split, stepper, shuffled)
+    finally:
+        if hasattr(model, "knockout"):
+            model.knockout = frozenset()
+
+
+def _stream(
+    model: nn.Module,
+    cfg: ModelConfig,
+    ds: WindowDataset,
+    batch_size: int,
+    workers: int,
+    track: Track,
+    split: str | None,
+    stepper: Stepper,
+    shuffled: tuple[list[int], np.ndarray, np.ndarray] | None,
+) -> Predictions:
+    """predict_recorded's loop: encoders in batches, the window decode frame by frame."""
+    device = next(model.parameters()).device
     rows = ds.frame_rows()
     segment = rows["segment"].to_numpy()
     clips = rows["clip"].to_list()
     first = np.r_[True, segment[1:] != segment[:-1]]
     start_of = np.maximum.accumulate(np.where(first, np.arange(len(segment)), 0))
-    position = np.arange(len(segment)) - start_of
-    scored = position >= cfg.data_window - 1
-    device = next(model.parameters()).device
-    stepper = Stepper(model, cfg)
+    scored = np.arange(len(segment)) - start_of >= cfg.data_window - 1
     out = Predictions()
     cur: dict[str, list] | None = None
     carry = None
@@ -126,6 +158,10 @@ def predict_recorded(
         feats = feats["features"]
         kin = batch["kinematics"][:, 0].numpy()
         kin_mask = batch["kinematics_mask"][:, 0].numpy()
+        if shuffled is not None:
+            cols, values, masks = shuffled
+            kin, kin_mask = kin.copy(), kin_mask.copy()
+            kin[:, cols], kin_mask[:, cols] = values[i : i + n], masks[i : i + n]
         for j in range(n):
             r = i + j
             if first[r]:
@@ -146,6 +182,19 @@ def predict_recorded(
     return out
 
 
+def _shuffled_kinematics(
+    ds: WindowDataset, knockout: frozenset[str], seed: int
+) -> tuple[list[int], np.ndarray, np.ndarray] | None:
+    """For the kinematics inputs named in `knockout`: their columns, and each frame's value and
+    mask taken from a random other frame of the split (the marginal kept, the link cut)."""
+    cols = [i for i, name in enumerate(KINEMATICS_INPUTS) if name in knockout]
+    if not cols:
+        return None
+    values, masks = ds.window_kinematics()
+    perm = np.random.default_rng([seed, 7]).permutation(len(values))
+    return cols, values[perm][:, cols], masks[perm][:, cols]
+
+
 def _stretch(cur: dict[str, list]) -> metrics.Stretch:
     return metrics.Stretch(
         clip=cur["clip"],
@@ -154,6 +203,117 @@ def _stretch(cur: dict[str, list]) -> metrics.Stretch:
         speed_mps=np.asarray(cur["speed"], np.float64),
         log_time_ns=np.asarray(cur["time"], np.int64),
     )
+
+
+def model_inputs(cfg: ModelConfig) -> list[str]:
+    """The inputs of RELIANCE_INPUTS this network takes (PilotNet: the image alone)."""
+    if cfg.model != "atn":
+        return []
+    have = {"image"}
+    have |= {"segmentation"} if cfg.seg else set()
+    have |= {"flow"} if cfg.flow != "none" else set()
+    have |= {*KINEMATICS_INPUTS, "prev_steering"} if cfg.kinematics else set()
+    return [name for name in RELIANCE_INPUTS if name in have]
+
+
+def reliance(
+    model: nn.Module,
+    cfg: ModelConfig,
+    shards: Path,
+    ecfg: EvalConfig,
+    base: metrics.RecordedMetrics,
+    track: Track = _no_track,
+) -> dict[str, Any]:
+    """How much the model leans on each input: the split scored again with one input made
+    uninformative at a time (CNN inputs replaced, a kinematics value shuffled across frames,
+    the previous steering hidden); the RMSE it costs, against the unchanged model's."""
+    out: dict[str, Any] = {}
+    for name in model_inputs(cfg):
+        preds = predict_recorded(
+            model,
+            cfg,
+            shards,
+            ecfg.split,
+            ecfg.batch_size,
+            ecfg.workers,
+            track,
+            knockout=frozenset({name}),
+            seed=ecfg.seed,
+        )
+        m = metrics.recorded_metrics(preds.stretches, ecfg.failure_run, ecfg.failure_deviation_deg)
+        out[name] = {
+            "rmse_deg": m.rmse_deg,
+            "rmse_change_deg": m.rmse_deg - base.rmse_deg,
+            "mce_deg": m.mce_deg,
+        }
+    return out
+
+
+@torch.inference_mode()
+def segmentation_scores(
+    model: nn.Module, cfg: ModelConfig, shards: Path, frames_per_track: int, batch_size: int = 32
+) -> dict[str, Any]:
+    """SegNet against the recorded labels, per track (the clip name's first word: desert,
+    suburb, mountain) over both splits: pixel accuracy, IoU per class and mIoU over the classes
+    present, at the logits' resolution, on up to `frames_per_track` evenly spaced frames."""
+    if getattr(model, "segnet", None) is None:
+        return {}
+    ds = WindowDataset(shards, split=None, window=1, labels=True)
+    rows = ds.frame_rows()
+    tracks = np.asarray([c.split("-")[0] for c in rows["clip"].to_list()])
+    splits = _split_of_rows(shards, rows)
+    classes = [c.name for c in schemas.seg_classes()]
+    device = next(model.parameters()).device
+    out: dict[str, Any] = {}
+    for name in sorted(set(tracks.tolist())):
+        idx = np.flatnonzero(tracks == name)
+        idx = idx[np.linspace(0, len(idx) - 1, min(frames_per_track, len(idx))).astype(int)]
+        conf = np.zeros((len(classes), len(classes)), np.int64)
+        for a in range(0, len(idx), batch_size):
+            batch = ds[idx[a : a + batch_size].tolist()]
+            keep = batch["labels_mask"][:, 0] > 0
+            if not keep.any():
+                continue
+            frames = torch.from_numpy(batch["frames"][keep, 0]).to(device)
+            # SegNet sees the image alone; the flow only feeds the backbone, so none is computed.
+            flow = frames.new_zeros((*frames.shape[:3], 2), dtype=torch.float32)
+            logits = model.encode(frames, flow if cfg.uses_dis_flow else None)["seg_logits"]
+            target = preprocess.labels(
+                torch.from_numpy(batch["labels"][keep, 0]), cfg, logits.shape[-2:]
+            )
+            pred = logits.argmax(1).cpu()
+            conf += np.bincount(
+                target.flatten().numpy() * len(classes) + pred.flatten().numpy(),
+                minlength=len(classes) ** 2,
+            ).reshape(len(classes), len(classes))
+        if conf.sum() == 0:
+            continue
+        out[name] = _seg_summary(conf, classes, sorted(set(splits[idx].tolist())), len(idx))
+    return out
+
+
+def _seg_summary(conf: np.ndarray, classes: list[str], splits: list[str], frames: int) -> dict:
+    inter = np.diag(conf).astype(np.float64)
+    union = conf.sum(0) + conf.sum(1) - inter
+    present = conf.sum(1) > 0
+    iou = {c: float(inter[k] / union[k]) for k, c in enumerate(classes) if present[k]}
+    return {
+        "splits": splits,
+        "frames": frames,
+        "pixel_accuracy": float(inter.sum() / conf.sum()),
+        "miou": float(np.mean(list(iou.values()))),
+        "iou": iou,
+    }
+
+
+def _split_of_rows(shards: Path, rows: Any) -> np.ndarray:
+    """The split of each of `rows` (WindowDataset.frame_rows over split None)."""
+
+    from atn_data.curate.manifest import read_manifest
+
+    m = read_manifest(shards).select("shard", "index", "split")
+    joined = rows.select("shard", "index").join(m, on=["shard", "index"], how="left")
+    return joined["split"].to_numpy()
 
 
 def log_predictions(
@@ -343,6 +503,13 @@ def evaluate(
         "constant_predictor": constant_report(preds, shards, ecfg),
         "reproducibility": reproducibility.machine(),
     }
+    if ecfg.reliance:
+        base = metrics.recorded_metrics(
+            preds.stretches, ecfg.failure_run, ecfg.failure_deviation_deg
+        )
+        report["reliance"] = reliance(model, cfg, shards, ecfg, base, track)
+    if ecfg.segmentation_frames > 0 and cfg.model == "atn" and cfg.seg:
+        report["segmentation"] = segmentation_scores(model, cfg, shards, ecfg.segmentation_frames)
     model_id = model_id_of(run, config)
     if ecfg.log_predictions:
         paths = log_predictions(run, ecfg.split, preds, cfg, model_id, shards)

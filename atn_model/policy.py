@@ -36,9 +36,11 @@ class Stepper:
     """Streaming decode over encoded frames: window of the last w, own predictions as the
     previous steering (0 and flagged missing for the first frame after a reset)."""
 
-    def __init__(self, model: nn.Module, cfg: ModelConfig) -> None:
+    def __init__(self, model: nn.Module, cfg: ModelConfig, without_prev: bool = False) -> None:
         self.model = model
         self.cfg = cfg
+        # The previous steering flagged missing on every frame (a reliance measurement).
+        self.without_prev = without_prev
         self.reset()
 
     def reset(self) -> None:
@@ -58,7 +60,7 @@ class Stepper:
             before = frames[-t - 1] if len(frames) > t else None
             prevs = [before] + window[:-1]
             prev = [p.pred if p is not None else 0.0 for p in prevs]
-            prev_mask = [1.0 if p is not None else 0.0 for p in prevs]
+            prev_mask = [1.0 if p is not None and not self.without_prev else 0.0 for p in prevs]
             dev = feats.device
             y = self.model.decode(
                 feats,

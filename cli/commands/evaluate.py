@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.table import Table
 
 from cli.common import NAME, NUMBER, console, table, track
 
@@ -39,7 +40,40 @@ def show(report: dict[str, Any]) -> None:
         parts = [f"{t} {_fmt(loop[t]['failures_per_10km'], 1)}" for t in SIM_TRACKS if t in loop]
         km = sum(v["distance_m"] for v in loop.values()) / 1000
         console.print(f"closed loop, failures per 10 km: {', '.join(parts)} ({km:.1f} km driven)")
+    const = report.get("constant_predictor")
+    if const:
+        console.print(
+            f"constant predictor ({const['steering_deg']:.2f} deg, the train mean): RMSE "
+            f"{_fmt(const['rmse_deg'])} deg on the same frames",
+            highlight=False,
+        )
+    _show_segmentation(report.get("segmentation") or {})
+    _show_reliance(report)
     console.print(f"previous steering at evaluation: {report['prev_steering']['evaluation']}")
+
+
+def _show_segmentation(seg: dict[str, Any]) -> None:
+    """SegNet's pixel accuracy and mIoU per track, with the splits they come from."""
+    if not seg:
+        return
+    parts = [
+        f"{t} {v['miou']:.2f} (acc {v['pixel_accuracy']:.2f}, {'+'.join(v['splits'])})"
+        for t, v in seg.items()
+    ]
+    console.print(f"segmentation mIoU per track: {', '.join(parts)}", highlight=False)
+
+
+def _show_reliance(report: dict[str, Any]) -> None:
+    """The RMSE each knocked-out input costs (evaluate --reliance)."""
+    rel = report.get("reliance")
+    if not rel:
+        return
+    table = Table(title="reliance: RMSE with one input made uninformative")
+    for col in ("input", "RMSE deg", "change deg"):
+        table.add_column(col, justify="right" if col != "input" else "left")
+    for name, v in rel.items():
+        table.add_row(name, _fmt(v["rmse_deg"]), f"{v['rmse_change_deg']:+.2f}")
+    console.print(table)
 
 
 def evaluate_cmd(
@@ -78,6 +112,15 @@ def evaluate_cmd(
     workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
     device: Annotated[str, typer.Option("--device", help="cpu | cuda.")] = "cpu",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the closed-loop drives.")] = 0,
+    reliance: Annotated[
+        bool,
+        typer.Option(
+            "--reliance",
+            help="Also score the split again with each input made uninformative in turn "
+            "(image, segmentation, flow: replaced; each kinematics value: shuffled across "
+            "frames; previous steering: hidden) and report the RMSE each costs.",
+        ),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the JSON report.")] = False,
 ) -> None:
     """Score a trained run: RMSE, MCE and failures per 10 km as the paper defines them.
@@ -103,6 +146,7 @@ def evaluate_cmd(
         workers=workers,
         device=device,
         seed=seed,
+        reliance=reliance,
     )
     report = evaluate(run, shards, ecfg, out=out, track=track)
     if as_json:

@@ -225,3 +225,22 @@ def test_build_model_names():
     assert ModelConfig(seg=False, flow="none").describe() == "atn-base-no-seg-no-flow"
     with pytest.raises(ValueError, match="backbone"):
         ModelConfig(backbone="alexnet")
+
+
+def test_knocked_out_inputs_no_longer_reach_the_cnn():
+    """Reliance measurement: a knocked-out flow or segmentation map is replaced before the
+    backbone, so the features no longer depend on it; the image still feeds SegNet."""
+    net = ATN(ModelConfig()).eval()
+    b = batch(ModelConfig(), base=3)
+    frames, flow = b["frames"][:, 0], b["flow"][:, 0]
+    with torch.no_grad():
+        plain = net.encode(frames, flow)["features"]
+        net.knockout = frozenset({"flow"})
+        a = net.encode(frames, flow)["features"]
+        b2 = net.encode(frames, flow * 3.0 + 1.0)["features"]
+        assert torch.allclose(a, b2) and not torch.allclose(a, plain)
+        net.knockout = frozenset({"segmentation"})
+        before = net.encode(frames, flow)["features"]
+        for p in net.segnet.parameters():
+            p.add_(1.0)
+        assert torch.allclose(before, net.encode(frames, flow)["features"])

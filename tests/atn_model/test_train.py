@@ -324,3 +324,28 @@ def test_torchrun_two_cpu_processes(data, tmp_path):
     hist = json.loads((run / "metrics.json").read_text())["epochs"]
     assert hist[0]["samples"] == 32 and hist[0]["batches"] == 2  # 16 windows per rank
     Policy.load(run)  # the checkpoint rank 0 wrote loads
+
+
+def test_reliance_and_segmentation_scores(atn_run, tmp_path):
+    """`evaluate --reliance` scores the split once more per input, each made uninformative;
+    the segmentation scores come per track with the split they were taken from."""
+    ecfg = EvalConfig(closed_loop=False, log_predictions=False, reliance=True)
+    report = evaluate(atn_run.run, atn_run.shards, ecfg, out=tmp_path / "eval.json")
+    base = report["recorded"]["overall"]["rmse_deg"]
+    rel = report["reliance"]
+    assert list(rel) == [
+        "image", "segmentation", "flow", "accel_mps2", "speed_mps", "heading_deg",
+        "curb_distance_m", "prev_steering",
+    ]  # fmt: skip
+    for v in rel.values():
+        assert np.isfinite(v["rmse_deg"]) and v["rmse_change_deg"] == pytest.approx(
+            v["rmse_deg"] - base
+        )
+    assert rel["image"]["rmse_deg"] != base  # the road is in the image: hiding it matters
+    again = evaluate(atn_run.run, atn_run.shards, EvalConfig(closed_loop=False), out=tmp_path / "b")
+    assert again["recorded"]["overall"]["rmse_deg"] == pytest.approx(base)  # knockouts undone
+    seg = report["segmentation"]
+    assert seg["desert"]["splits"] == ["train"] and seg["suburb"]["splits"] == ["test"]
+    for track in seg.values():
+        assert 0.0 <= track["miou"] <= 1.0 and 0.0 <= track["pixel_accuracy"] <= 1.0
+        assert "road" in track["iou"]  # the crop removes the sky

@@ -114,7 +114,7 @@ def test_cli_flags_reach_training_and_ablate(data, tmp_path, run_cli, monkeypatc
     assert (cfg["side_cameras"]["deg"], cfg["side_cameras"]["offset_m"]) == (1.5, 0.6)
     res = run_cli(*args, "--side-cameras", "-2", "--out", tmp_path / "bad")
     assert res.code == 2
-    import cli.commands.ablate as ablate_cmd
+    import atn_model.ablate as ablate_mod  # the command imports it when it runs
 
     seen = []
 
@@ -122,7 +122,7 @@ def test_cli_flags_reach_training_and_ablate(data, tmp_path, run_cli, monkeypatc
         seen.append(acfg)
         return {"columns": {}, "rows": [], "settings": {"prev_steering": "", "training": ""}}
 
-    monkeypatch.setattr(ablate_cmd, "ablate", fake_ablate)
+    monkeypatch.setattr(ablate_mod, "ablate", fake_ablate)
     res = run_cli("-q", "ablate", "--sim", data["sides"], "--side-cameras", "0", "--out", tmp_path)
     assert res.code == 0, res.err
     assert seen[0].train.side_cameras_deg == 0
