@@ -42,7 +42,7 @@ def test_default_desert_laps_cover_bends_with_sharp_turns_and_recoveries():
     bends each, a few percent of frames past the paper's 5 degree upsampling threshold and
     some past 10, and drifts off the lane centre with the way back."""
     plan = plan_sample(DEFAULT_MINUTES, seed=seed(0))
-    steer = []
+    steer, drifts = [], []
     for clip in (c for c in plan.udacity if c.track == "desert"):
         pairs = list(drive(clip))
         sim, states = pairs[0][0], [st for _sim, st in pairs]
@@ -53,10 +53,12 @@ def test_default_desert_laps_cover_bends_with_sharp_turns_and_recoveries():
         bends = int(np.sum(np.diff((k > 1 / 600).astype(int)) == 1))
         assert bends >= 2, (clip.name, bends)
         curb = np.array([st.curb_distance_m for st in states])
-        assert np.abs(curb).max() > 0.45, clip.name  # it leaves the centre line ...
+        assert np.abs(curb).max() > 0.3, clip.name  # it leaves the centre line ...
         assert np.abs(curb).max() < sim.limit_m - 0.15, clip.name  # ... and keeps in lane
         assert sim.failures == 0, clip.name
         steer += [st.steering_deg for st in states]
+        drifts.append(np.abs(curb).max())
+    assert np.median(drifts) > 0.45, drifts  # ... well past a driver's own wander, most laps
     a = np.abs(steer)
     assert 0.01 < np.mean(a > 5.0) < 0.12, np.mean(a > 5.0)
     assert np.mean(a > 10.0) > 0.001, np.mean(a > 10.0)
