@@ -148,7 +148,7 @@ def _train_row(
 def _eval_row(
     run: Path, shards: Path, split: str, closed: bool, acfg: AblateConfig, track: Track
 ) -> dict[str, Any]:
-    path = run / f"eval-{split}.json"
+    path = run / f"ablate-eval-{split}.json"
     key = {
         "split": split,
         "closed_loop": closed,
@@ -167,6 +167,7 @@ def _eval_row(
         log_predictions=split == "test",
         workers=acfg.eval_workers,
         seed=acfg.train.seed,
+        segmentation_frames=EvalConfig().segmentation_frames if split == "test" else 0,
     )
     return evaluate(run, shards, ecfg, out=path, track=track, extra={"ablate_key": key})
 
@@ -185,7 +186,7 @@ def _cell(report: dict[str, Any]) -> tuple[float | None, float | None, float | N
 
 def _eval_constant(folder: Path, shards: Path, split: str, closed: bool, acfg: AblateConfig):
     """The constant predictor's report on a split, reused while data and settings hold."""
-    path = folder / f"eval-{split}.json"
+    path = folder / f"ablate-eval-{split}.json"
     hz = frame_rate_hz(WindowDataset(shards, split="train", window=1)) or 10.0
     key = {"split": split, "closed_loop": closed, "closed_loop_km": acfg.closed_loop_km}
     key.update({"seed": acfg.train.seed, "shards": str(shards), "control_hz": hz})
@@ -230,7 +231,9 @@ def run_column(
             column,
         )
     }
-    results[CONSTANT_KEY]["steering_deg"] = _load_json(folder / "eval-test.json")["steering_deg"]
+    results[CONSTANT_KEY]["steering_deg"] = _load_json(folder / "ablate-eval-test.json")[
+        "steering_deg"
+    ]
     for row in ROWS:
         if row.key not in acfg.rows:
             continue

@@ -230,8 +230,13 @@ def load_pretrained_file(path: Path) -> dict[str, Tensor]:
 def load_run_model(
     run_dir: Path, device: str | torch.device = "cpu"
 ) -> tuple[nn.Module, ModelConfig, dict[str, Any]]:
-    """The trained network of a run folder, weights verified, in eval mode."""
+    """The trained network of a run folder, weights verified, in eval mode, on `device` (`auto`:
+    CUDA when present, as training chooses)."""
     from atn_model.atn import build_model
+    from atn_model.train import resolve_device
+
+    if isinstance(device, str):
+        device = resolve_device(device)
 
     cfg = read_run_config(Path(run_dir))
     try:

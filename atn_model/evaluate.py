@@ -9,6 +9,7 @@ prediction. The per-frame encoders run in batches; only the cheap window decode 
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field, replace
@@ -20,11 +21,12 @@ import torch
 from torch import nn
 
 import schemas
-from atn_data.errors import BadInputError, EmptyRecordingError
+from atn_data.errors import BadInputError, EmptyRecordingError, OutputExistsError
 from atn_data.layout import Provenance, RecordingWriter
 from atn_data.windows import WindowDataset
 from atn_model import metrics, preprocess, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
+from atn_model.checkpoint import read_run_config as ckpt_config
 from atn_model.config import KINEMATICS_INPUTS, ModelConfig
 from atn_model.policy import Stepper
 from atn_model.train import batch_loader
@@ -64,7 +66,7 @@ class EvalConfig:
     tracks: tuple[str, ...] = SIM_TRACKS
     seed: int = 0
     log_predictions: bool = True
-    device: str = "cpu"
+    device: str = "auto"  # as train: CUDA when present, else CPU
     reliance: bool = False  # score again with each input knocked out (one pass per input)
     segmentation_frames: int = 120  # labelled frames per track for the segmentation scores
 
@@ -468,6 +470,57 @@ def _closed_loop_dict(res: Any) -> dict[str, Any]:
     return {k: v for k, v in d.items() if isinstance(v, (int, float, str, bool, type(None)))}
 
 
+# EvalConfig fields that change a report's figures (the rest only change how fast it is made).
+SCORING_FIELDS = (
+    "split", "failure_run", "failure_deviation_deg", "closed_loop", "closed_loop_km", "tracks",
+    "seed", "reliance", "segmentation_frames",
+)  # fmt: skip
+
+
+def report_name(ecfg: EvalConfig) -> str:
+    """The report's file name in the run folder: one per split and scoring settings, so an
+    evaluation with other settings never replaces another's (`eval-test.json` for defaults)."""
+    default, parts = EvalConfig(), [f"eval-{ecfg.split}"]
+    if not ecfg.closed_loop:
+        parts.append("no-loop")
+    elif ecfg.closed_loop_km != default.closed_loop_km:
+        parts.append(f"{ecfg.closed_loop_km:g}km")
+    if ecfg.closed_loop and tuple(ecfg.tracks) != default.tracks:
+        parts.append("+".join(ecfg.tracks))
+    if ecfg.seed != default.seed:
+        parts.append(f"seed{ecfg.seed}")
+    if ecfg.failure_run != default.failure_run:
+        parts.append(f"fail{ecfg.failure_run}")
+    if ecfg.failure_deviation_deg != default.failure_deviation_deg:
+        parts.append(f"dev{ecfg.failure_deviation_deg:g}")
+    if ecfg.reliance:
+        parts.append("reliance")
+    return "-".join(parts) + ".json"
+
+
+def _identity(run: Path, shards: Path, config: dict[str, Any], ecfg: EvalConfig) -> dict:
+    """What a report was made from: weights, shards and the settings that change its figures."""
+    settings = {k: getattr(ecfg, k) for k in SCORING_FIELDS}
+    settings["tracks"] = list(settings["tracks"])
+    return {"weights": config.get("weights"), "shards": str(shards.resolve()), **settings}
+
+
+def _check_replaceable(path: Path, identity: dict[str, Any]) -> None:
+    """An earlier report of other weights, shards or settings is kept unless overwrite."""
+    try:
+        previous = json.loads(path.read_text()).get("made_from")
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError, AttributeError):
+        previous = None
+    if previous != identity:
+        raise OutputExistsError(
+            path,
+            "holds an evaluation of other weights, shards or settings; --overwrite replaces it "
+            "(or --out names another report)",
+        )
+
+
 def evaluate(
     run: Path,
     shards: Path,
@@ -475,12 +528,19 @@ def evaluate(
     out: Path | None = None,
     track: Track = _no_track,
     extra: dict[str, Any] | None = None,
+    overwrite: bool = True,
 ) -> dict[str, Any]:
-    """Score a run on a split of `shards`; writes the JSON report (default RUN/eval-SPLIT.json)
-    with `extra`'s keys added (a caller's record of what produced it)."""
+    """Score a run on a split of `shards`; writes the JSON report (default
+    RUN/`report_name(ecfg)`) with `extra`'s keys added (a caller's record of what produced it).
+    Without `overwrite`, an earlier report there of other weights, shards or settings stays
+    (OutputExistsError) and nothing is computed."""
     from atn_model.policy import Policy
 
     run, shards = Path(run), Path(shards)
+    out = Path(out) if out is not None else run / report_name(ecfg)
+    identity = _identity(run, shards, ckpt_config(run), ecfg)
+    if not overwrite:
+        _check_replaceable(out, identity)
     model, cfg, config = load_run_model(run, ecfg.device)
     preds = predict_recorded(model, cfg, shards, ecfg.split, ecfg.batch_size, ecfg.workers, track)
     report: dict[str, Any] = {
@@ -526,6 +586,6 @@ def evaluate(
         report["closed_loop_skipped"] = (
             f"the model predicts {cfg.steering_frame} angles; the simulator steers road wheels"
         )
-    report = _finite({**report, **(extra or {})})
-    write_json(out or run / f"eval-{ecfg.split}.json", report)
+    report = _finite({**report, "made_from": identity, **(extra or {})})
+    write_json(out, report)
     return report

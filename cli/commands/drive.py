@@ -59,7 +59,9 @@ def drive(
         Path | None,
         typer.Option("--record", help="Write each drive as an MCAP recording into this folder."),
     ] = None,
-    device: Annotated[str, typer.Option(help="Torch device for the model.")] = "cpu",
+    device: Annotated[
+        str, typer.Option(help="Torch device for the model: auto (CUDA when present) | cpu | cuda.")
+    ] = "auto",
 ) -> None:
     """Serve the Udacity simulator: start it, choose a track, press Autonomous Mode.
 

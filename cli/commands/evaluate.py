@@ -81,7 +81,13 @@ def evaluate_cmd(
     shards: Annotated[Path, typer.Argument(help="Curated shards folder.")],
     split: Annotated[str, typer.Option("--split", help="train | test.")] = "test",
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="JSON report (default RUN/eval-SPLIT.json).")
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="JSON report (default RUN/eval-SPLIT[-SETTINGS].json: one file per split and "
+            "scoring settings, e.g. eval-test-0.5km.json).",
+        ),
     ] = None,
     closed_loop: Annotated[
         bool,
@@ -110,7 +116,17 @@ def evaluate_cmd(
         ),
     ] = 10,
     workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
-    device: Annotated[str, typer.Option("--device", help="cpu | cuda.")] = "cpu",
+    device: Annotated[
+        str, typer.Option("--device", help="auto (CUDA when present, as train) | cpu | cuda.")
+    ] = "auto",
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace an earlier report at that path of other weights, shards or settings "
+            "(without it: exit 2, the report kept).",
+        ),
+    ] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the closed-loop drives.")] = 0,
     reliance: Annotated[
         bool,
@@ -135,7 +151,7 @@ def evaluate_cmd(
     """
     import json
 
-    from atn_model.evaluate import EvalConfig, evaluate  # torch: only when evaluating
+    from atn_model.evaluate import EvalConfig, evaluate, report_name  # torch: only here
 
     ecfg = EvalConfig(
         split=split,
@@ -148,12 +164,12 @@ def evaluate_cmd(
         seed=seed,
         reliance=reliance,
     )
-    report = evaluate(run, shards, ecfg, out=out, track=track)
+    report = evaluate(run, shards, ecfg, out=out, track=track, overwrite=overwrite)
     if as_json:
         typer.echo(json.dumps(report, indent=2))
     else:
         show(report)
-        console.print(f"wrote {out or run / f'eval-{split}.json'}", highlight=False)
+        console.print(f"wrote {out or run / report_name(ecfg)}", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -99,7 +99,9 @@ def simulate(
         str, typer.Option(help="Number format of the client's locale: en-US, de-DE, fr-FR.")
     ] = "en-US",
     fps: Annotated[float, typer.Option(help="World steps per second of telemetry.")] = DEFAULT_FPS,
-    device: Annotated[str, typer.Option(help="Torch device for RUN.")] = "cpu",
+    device: Annotated[
+        str, typer.Option(help="Torch device for RUN: auto (CUDA when present) | cpu | cuda.")
+    ] = "auto",
     hz: Annotated[
         float | None,
         typer.Option(

@@ -156,7 +156,8 @@ def test_evaluation_streams_like_the_policy_and_logs_predictions(atn_run, data):
     overall = report["recorded"]["overall"]
     assert overall["frames"] > 0 and overall["rmse_deg"] >= 0 and overall["distance_km"] > 0
     assert report["prev_steering"]["evaluation"].startswith("model's own")
-    assert json.loads((run / "eval-test.json").read_text())["recorded"] == report["recorded"]
+    stored = json.loads((run / "eval-test-no-loop.json").read_text())  # named by its settings
+    assert stored["recorded"] == report["recorded"]
 
     # The policy, fed the same frames and kinematics one by one (it never sees the human's
     # steering), predicts exactly what evaluation scored.
@@ -242,7 +243,7 @@ def test_cli_train_evaluate_ablate(data, tmp_path, run_cli):
     assert res.code == 0, res.err
     res = run_cli("-q", "evaluate", run, data["sim"], "--closed-loop-km", "0.05")
     assert res.code == 0, res.err
-    loop = json.loads((run / "eval-test.json").read_text())["closed_loop"]
+    loop = json.loads((run / "eval-test-0.05km.json").read_text())["closed_loop"]
     assert set(loop) == {"desert", "suburb", "mountain"}
     assert all(v["distance_m"] > 0 for v in loop.values())
     res = run_cli("-q", "train", data["sim"], "--backbone", "alexnet", "--out", tmp_path / "x")
@@ -278,7 +279,8 @@ def test_cli_train_evaluate_ablate(data, tmp_path, run_cli):
     assert len(table["rows"][1]["sim"]["closed_loop_failures_per_10km"]) == 3
     assert "| Constant (train mean) |" in md and "one failure is" in md
     # a re-run reuses both the trained rows and their evaluations
-    evals = sorted(out.rglob("eval-*.json"))
+    evals = sorted(out.rglob("ablate-eval-*.json"))
+    assert len(evals) == 4  # train and test, of the constant predictor and of nvidia
     stamps = [p.stat().st_mtime_ns for p in evals]
     args = ["-q", "ablate", data["sim"], "--comma", data["comma"], "--rows", "nvidia"]
     args += ["--epochs", "1", "--batch-size", "8", "--samples-per-epoch", "16"]
@@ -349,3 +351,22 @@ def test_reliance_and_segmentation_scores(atn_run, tmp_path):
     for track in seg.values():
         assert 0.0 <= track["miou"] <= 1.0 and 0.0 <= track["pixel_accuracy"] <= 1.0
         assert "road" in track["iou"]  # the crop removes the sky
+
+
+def test_evaluate_keeps_an_earlier_report_of_other_weights_unless_overwrite(atn_run, run_cli):
+    args = ["-q", "evaluate", atn_run.run, atn_run.shards, "--no-closed-loop"]
+    args += ["--no-log-predictions", "--out", atn_run.run / "kept.json"]
+    res = run_cli(*args)
+    assert res.code == 0, res.err
+    path = atn_run.run / "kept.json"
+    report = json.loads(path.read_text())
+    report["made_from"]["weights"] = {"model.safetensors": "0" * 64}  # as from other weights
+    path.write_text(json.dumps(report))
+    res = run_cli(*args)
+    assert res.code == 2 and "--overwrite" in res.err and res.err.strip().count("\n") == 0
+    assert json.loads(path.read_text()) == report  # kept as it was
+    res = run_cli(*args, "--overwrite")
+    assert res.code == 0, res.err
+    assert json.loads(path.read_text())["made_from"]["weights"] != report["made_from"]["weights"]
+    res = run_cli(*args)  # the same weights, shards and settings again: redone without a word
+    assert res.code == 0, res.err
