@@ -13,29 +13,31 @@ EPOCHS=${EPOCHS:-2}
 
 step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
 
-step "1/6 built-in sample: simulator drives (Udacity form) and highway clips (Comma form)"
+step "1/5 built-in sample: simulator drives (Udacity form) and highway clips (Comma form)"
 [ -f "$OUT/sample/sample.json" ] || $A sample --out "$OUT/sample"
 
-step "2/6 import to MCAP"
+step "2/5 import to MCAP"
 $A -q import "$OUT/sample/udacity" "$OUT/sample/comma" --out "$OUT/recordings" --workers 2
 $A info "$OUT/recordings/suburb-test-1.mcap"
 
-step "3/6 curate: train on the desert, test on suburb and mountain; Comma by whole clips"
+step "3/5 curate: train on the desert, test on suburb and mountain; Comma by whole clips"
 [ -f "$OUT/shards-sim/manifest.parquet" ] ||
   $A curate "$OUT"/recordings/{desert,suburb,mountain}-*.mcap --out "$OUT/shards-sim" \
     --min-speed 10 --test-clips 'suburb-*,mountain-*'
-[ -f "$OUT/shards-comma/manifest.parquet" ] ||
+if [ -f "$OUT/shards-comma/manifest.parquet" ]; then
+  cat "$OUT/shards-comma/summary.txt"  # curated on an earlier run: show what it kept
+else
   $A curate "$OUT"/recordings/2016-*.mcap --out "$OUT/shards-comma" --min-speed 10 \
     --max-steer-deg 500
-cat "$OUT/shards-comma/summary.txt"
+fi
 
-step "4/6 train and evaluate NVIDIA's PilotNet and the ATN on both sets, print the comparison"
+step "4/5 train and evaluate NVIDIA's PilotNet and the ATN on both sets, print the comparison"
 $A ablate --sim "$OUT/shards-sim" --comma "$OUT/shards-comma" --rows nvidia,base \
   --epochs "$EPOCHS" --samples-per-epoch 1200 --closed-loop-km 0.5 --out "$OUT/compare"
 
-step "5/6 save what the ATN saw and predicted, with the curation decisions, for Rerun"
+step "5/5 save what the ATN saw and predicted, with the curation decisions, for Rerun"
 $A view "$OUT/compare/runs/sim/base" "$OUT/shards-comma" --save "$OUT/sample.rrd"
 
-step "6/6 done"
+printf '\n\033[1m== done\033[0m\n'
 echo "comparison: $OUT/compare/table.md"
 echo "open the recording: .venv/bin/rerun $OUT/sample.rrd"

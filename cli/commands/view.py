@@ -100,7 +100,7 @@ def view_cmd(
     clips = len(summary.frames)
     logged = f"{summary.total_frames} frames from {clips} clip{'s' if clips != 1 else ''}"
     if mode == SAVE:
-        _say(f"saved {save}: {logged}; open it with: rerun {save}")
+        _say(f"saved {save}: {logged}; open it with: {_rerun_command()} {save}")
     elif mode == SPAWN:
         _say(f"sent {logged} to the Rerun viewer")
     else:
@@ -108,6 +108,18 @@ def view_cmd(
         s.wait()
     if summary.errors:
         raise typer.Exit(BAD_INPUT)
+
+
+def _rerun_command() -> str:
+    """The viewer as the user can start it: the rerun-sdk's script beside this Python (a
+    project venv is rarely on PATH), else plain `rerun`."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).with_name("rerun")
+    if beside.exists() and shutil.which("rerun") != str(beside):
+        return str(beside)
+    return "rerun"
 
 
 def register(app: typer.Typer) -> None:

@@ -280,7 +280,7 @@ def test_cli_train_evaluate_ablate(data, tmp_path, run_cli):
     assert "| Constant (train mean) |" in md and "one failure is" in md
     # a re-run reuses both the trained rows and their evaluations
     evals = sorted(out.rglob("ablate-eval-*.json"))
-    assert len(evals) == 4  # train and test, of the constant predictor and of nvidia
+    assert len(evals) == 8  # train and test, constant predictor and nvidia, sim and comma
     stamps = [p.stat().st_mtime_ns for p in evals]
     args = ["-q", "ablate", data["sim"], "--comma", data["comma"], "--rows", "nvidia"]
     args += ["--epochs", "1", "--batch-size", "8", "--samples-per-epoch", "16"]
