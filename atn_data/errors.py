@@ -10,8 +10,8 @@ class AtnDataError(Exception):
     """Base of every error this package raises on purpose."""
 
 
-class BadInputError(AtnDataError):
-    """An input file or folder cannot be used; the message names it and says why."""
+class PathError(AtnDataError):
+    """An error about one file or folder: the message names it and says what is wrong."""
 
     def __init__(self, path: str | Path, problem: str) -> None:
         self.path = Path(path)
@@ -21,6 +21,10 @@ class BadInputError(AtnDataError):
     def __reduce__(self):
         """Rebuild from (path, problem) so errors cross process pools intact."""
         return (type(self), (self.path, self.problem))
+
+
+class BadInputError(PathError):
+    """An input file or folder cannot be used; the message names it and says why."""
 
 
 class NotHDF5Error(BadInputError):
@@ -78,18 +82,9 @@ class NoUsableInputError(AtnDataError):
         super().__init__(message)
 
 
-class OutputError(AtnDataError):
+class OutputError(PathError):
     """An output cannot be written where asked (full disk, read-only, no permission, not a
     folder); the message names the path and says why. Nothing finished-looking is left."""
-
-    def __init__(self, path: str | Path, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{path}: {problem}")
-
-    def __reduce__(self):
-        """Rebuild from (path, problem) so errors cross process pools intact."""
-        return (type(self), (self.path, self.problem))
 
 
 class OutputExistsError(OutputError):
