@@ -17,6 +17,18 @@ from atn_data.safe_write import check_writable, commit, ensure_folder, temp_path
 FLUSH_TIMEOUT_S = 30.0  # a file sink stuck on a full disk must not hang training
 
 
+def _sink_problem(exc: RuntimeError) -> str:
+    """Rerun's file-sink error in the words the safe writer uses for the same OS error."""
+    text = str(exc)
+    if "No space left" in text or "os error 28" in text:
+        return "no space left on the device"
+    if "Read-only" in text or "os error 30" in text:
+        return "read-only file system"
+    if "Permission denied" in text or "os error 13" in text:
+        return "permission denied"
+    return text.splitlines()[0] if text else "the training log cannot be written"
+
+
 class TrainLog:
     """Writes one Rerun recording while a run trains; a no-op when `path` is None.
 
@@ -31,7 +43,12 @@ class TrainLog:
         self._tmp = temp_path_for(self.path)
         check_writable(ensure_folder(self.path.parent))
         self.rec = rr.RecordingStream("atn-data-train", recording_id=run_name)
-        self.rec.save(self._tmp)
+        try:
+            self.rec.save(self._tmp)
+        except RuntimeError as exc:  # Rerun's file sink reports OS errors as RuntimeError
+            self.rec = None
+            self._tmp.unlink(missing_ok=True)
+            raise OutputError(self.path, f"cannot write: {_sink_problem(exc)}") from exc
         classes = [(c.id, c.name, c.color) for c in schemas.seg_classes()]
         self.rec.log("val", rr.AnnotationContext(classes), static=True)
 

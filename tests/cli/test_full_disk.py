@@ -17,6 +17,11 @@ def full_disk(tmp_path):
 
 
 @pytest.fixture
+def brim_full_disk(tmp_path):
+    yield from full_disk_at(tmp_path, leave_bytes=0)
+
+
+@pytest.fixture
 def read_only_disk(tmp_path):
     yield from read_only_disk_at(tmp_path)
 
@@ -95,3 +100,17 @@ def test_out_in_an_immutable_folder(tmp_path, run_cli):
     finally:
         subprocess.run(["chattr", "-i", str(locked)], capture_output=True)
     assert list(locked.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_train_onto_a_disk_without_a_free_byte(recording, tmp_path, brim_full_disk, run_cli):
+    """The first write is then the training log's (Rerun's file sink, which reports the OS
+    error as a RuntimeError): still one line naming it, exit 2, nothing left."""
+    shards = tmp_path / "shards"
+    r = run_cli("-q", "curate", recording, "--out", shards, "--min-speed", "0")
+    assert r.code == 0, r.err
+    args = ["--model", "nvidia", "--epochs", "1", "--batch-size", "4", "--samples-per-epoch", "8"]
+    r = run_cli("-q", "train", shards, "--out", brim_full_disk / "run", *args)
+    assert r.code == 2
+    _one_error_line(r.err, "no space left")
+    assert leftovers(brim_full_disk) == []
