@@ -100,6 +100,8 @@ class ATN(nn.Module):
     # -- per window ---------------------------------------------------------------------------
 
     def _kin(self, kin: Tensor, kin_mask: Tensor, prev: Tensor, prev_mask: Tensor) -> Tensor:
+        if not self.cfg.prev_steering_input:
+            prev_mask = torch.zeros_like(prev_mask)  # seen as absent, as kinematics dropout does
         return preprocess.kinematics_vector(
             kin, kin_mask, prev, prev_mask, self.kin_center, self.kin_scale, self.cfg.prev_scale_deg
         )

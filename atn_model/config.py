@@ -66,6 +66,9 @@ class ModelConfig:
     # (in closed loop, any drift grows into a spin-out). False is the paper's raw flow and what
     # runs written before this option hold (`model_config_of_run`).
     flow_stabilise: bool = True
+    # The previous steering angle as an input beside the kinematics (the paper's). False hides
+    # it: at evaluation it is the model's own earlier output, so an early error is fed back.
+    prev_steering_input: bool = True
     steering_frame: str = "road_wheel"
 
     def __post_init__(self) -> None:
@@ -108,6 +111,8 @@ class ModelConfig:
         ]
         if self.flow == "none":
             off.append("flow")
+        if self.kinematics and not self.prev_steering_input:
+            off.append("prev")
         name = f"atn-{self.backbone}"
         if self.flow == "learned":
             name += "-flownet"

@@ -214,7 +214,8 @@ def model_inputs(cfg: ModelConfig) -> list[str]:
     have = {"image"}
     have |= {"segmentation"} if cfg.seg else set()
     have |= {"flow"} if cfg.flow != "none" else set()
-    have |= {*KINEMATICS_INPUTS, "prev_steering"} if cfg.kinematics else set()
+    have |= set(KINEMATICS_INPUTS) if cfg.kinematics else set()
+    have |= {"prev_steering"} if cfg.kinematics and cfg.prev_steering_input else set()
     return [name for name in RELIANCE_INPUTS if name in have]
 
 

@@ -46,6 +46,13 @@ def train_cmd(
     no_kinematics: Annotated[
         bool, typer.Option("--no-kinematics", help="ATN without kinematics and prev steering.")
     ] = False,
+    no_prev_steering: Annotated[
+        bool,
+        typer.Option(
+            "--no-prev-steering",
+            help="ATN without the previous steering input (kept: the other kinematics).",
+        ),
+    ] = False,
     window: Annotated[int, typer.Option("--window", help="LSTM window w (frames).")] = 3,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
@@ -121,6 +128,7 @@ def train_cmd(
             flow="none" if no_flow else flow,
             flow_stabilise=flow_stabilise,
             kinematics=not no_kinematics,
+            prev_steering_input=not no_prev_steering,
             backbone=backbone,
             window=window,
         )

@@ -244,3 +244,16 @@ def test_knocked_out_inputs_no_longer_reach_the_cnn():
         for p in net.segnet.parameters():
             p.add_(1.0)
         assert torch.allclose(before, net.encode(frames, flow)["features"])
+
+
+def test_the_previous_steering_input_can_be_hidden():
+    """--no-prev-steering: the other kinematics still count, the previous angle no longer."""
+    cfg = ModelConfig(seg=False, flow="none", prev_steering_input=False)
+    assert cfg.describe() == "atn-base-no-seg-no-flow-no-prev"
+    net = ATN(cfg).eval()
+    b = batch(cfg)
+    with torch.no_grad():
+        base = net(b)["steering"]
+        moved_prev = net(dict(b, prev_steering=b["prev_steering"] + 20.0))["steering"]
+        moved_kin = net(dict(b, kinematics=b["kinematics"] + 3.0))["steering"]
+    assert torch.allclose(base, moved_prev) and not torch.allclose(base, moved_kin)
