@@ -5,6 +5,7 @@ leaves a finished-looking file. OS errors of the write location become OutputErr
 from __future__ import annotations
 
 import errno
+import glob
 import os
 import shutil
 from collections.abc import Callable, Iterator
@@ -50,15 +51,10 @@ def clear_stale(path: str | Path) -> None:
     if not path.parent.is_dir():
         return
     for kind in ("partial", "old"):
-        for stale in path.parent.glob(f".{glob_escape(path.name)}.{kind}-*"):
+        for stale in path.parent.glob(f".{glob.escape(path.name)}.{kind}-*"):
             pid = stale.name.rsplit("-", 1)[-1]
             if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
                 _unlink_quietly(stale)
-
-
-def glob_escape(name: str) -> str:
-    """A file name as a glob pattern matching only itself."""
-    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
 def output_error(path: str | Path, exc: OSError) -> OutputError:

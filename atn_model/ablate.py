@@ -224,16 +224,9 @@ def run_column(
 ) -> dict[str, dict[str, Any]]:
     """Train and evaluate every selected row on one dataset, after the constant predictor."""
     folder = acfg.out / "runs" / column / CONSTANT_KEY
-    results = {
-        CONSTANT_KEY: _entry(
-            _eval_constant(folder, shards, "train", False, acfg),
-            _eval_constant(folder, shards, "test", column == "sim", acfg),
-            column,
-        )
-    }
-    results[CONSTANT_KEY]["steering_deg"] = _load_json(folder / "ablate-eval-test.json")[
-        "steering_deg"
-    ]
+    test_rep = _eval_constant(folder, shards, "test", column == "sim", acfg)
+    constant = _entry(_eval_constant(folder, shards, "train", False, acfg), test_rep, column)
+    results = {CONSTANT_KEY: {**constant, "steering_deg": test_rep["steering_deg"]}}
     for row in ROWS:
         if row.key not in acfg.rows:
             continue

@@ -26,7 +26,6 @@ from atn_data.layout import Provenance, RecordingWriter
 from atn_data.windows import WindowDataset
 from atn_model import metrics, preprocess, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
-from atn_model.checkpoint import read_run_config as ckpt_config
 from atn_model.config import KINEMATICS_INPUTS, ModelConfig
 from atn_model.policy import Stepper
 from atn_model.train import batch_loader
@@ -539,10 +538,10 @@ def evaluate(
 
     run, shards = Path(run), Path(shards)
     out = Path(out) if out is not None else run / report_name(ecfg)
-    identity = _identity(run, shards, ckpt_config(run), ecfg)
+    model, cfg, config = load_run_model(run, ecfg.device)  # cheap beside the scoring
+    identity = _identity(run, shards, config, ecfg)
     if not overwrite:
         _check_replaceable(out, identity)
-    model, cfg, config = load_run_model(run, ecfg.device)
     preds = predict_recorded(model, cfg, shards, ecfg.split, ecfg.batch_size, ecfg.workers, track)
     report: dict[str, Any] = {
         "run": str(run),
