@@ -12,8 +12,12 @@ from typing import Any
 import numpy as np
 
 from atn_sim.simulation import Simulation
+from atn_sim.udacity.control import PIController, telemetry_kinematics
+from atn_sim.udacity.protocol import MPH_TO_MPS
 
 Policy = Callable[[np.ndarray, dict], float]
+# What the policy is told besides the image: all the simulator knows, or the telemetry's speed.
+KINEMATICS = ("all", "speed")
 
 
 @dataclass
@@ -59,13 +63,21 @@ def run_closed_loop(
     camera: str | None = None,
     night: bool = False,
     start_s: float = 0.0,
+    speed_mph: float | None = None,
+    kinematics: str = "all",
     on_step: Callable[[Simulation, float], Any] | None = None,
 ) -> ClosedLoopResult:
     """Drive `policy(frame_rgb, kinematics) -> steering_deg` (road-wheel degrees, positive
     right) for `distance_km` along `track` at the track's speed profile, one command per
     control period (the paper's system runs at 10 Hz; Udacity records at about 15 Hz).
 
+    As the drive server drives a car: `speed_mph` holds that speed with its PI controller
+    instead of following the profile, and `kinematics="speed"` shows the policy only what the
+    simulator's telemetry carries (speed; heading and curb distance absent).
+
     `on_step(sim, steering_deg)` is called after every step (for logging or viewing)."""
+    if kinematics not in KINEMATICS:
+        raise ValueError(f"kinematics must be one of {', '.join(KINEMATICS)}, not {kinematics!r}")
     camera = camera or default_camera(track)
     target_m = distance_km * 1000.0
     # Resets skip road (reset_gap_m each): a policy that fails every 30 m needs twice the road.
@@ -75,17 +87,21 @@ def run_closed_loop(
     if hasattr(policy, "reset"):
         policy.reset()
     dt = 1.0 / control_hz
+    pedal = PIController(speed_mph) if speed_mph is not None else None
     times, steers, curbs, speeds, fail_at = [], [], [], [], []
     while sim.distance_m < target_m and sim.remaining_m > 0:
         frame = sim.render(camera)
-        steer = float(policy(frame, sim.kinematics()))
+        speed_mps = sim.car.speed_mps
+        known = sim.kinematics() if kinematics == "all" else telemetry_kinematics(speed_mps)
+        steer = float(policy(frame, known))
         if not math.isfinite(steer):
             raise ValueError(
                 f"policy returned a non-finite steering angle ({steer}) at t={sim.time_s:.2f}s"
             )
         before = sim.failures
         s_before = sim.state.s_m
-        state = sim.step(steer, sim.cruise_throttle(), dt)
+        throttle = sim.cruise_throttle() if pedal is None else pedal.update(speed_mps / MPH_TO_MPS)
+        state = sim.step(steer, throttle, dt)
         if sim.failures > before:
             fail_at.append(s_before)
         times.append(state.time_s)

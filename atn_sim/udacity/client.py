@@ -241,8 +241,14 @@ class UnityClient:
 
     # -- a session -------------------------------------------------------------------------
 
-    def run(self, frames: int, progress: Callable[[int], None] | None = None) -> ClientReport:
-        """Connect, drive until `frames` telemetry events are sent and answered, leave.
+    def run(
+        self,
+        frames: int | None,
+        progress: Callable[[int], None] | None = None,
+        until: Callable[[], bool] | None = None,
+    ) -> ClientReport:
+        """Connect, drive until `frames` telemetry events are sent and answered (None: no
+        limit) or `until()` holds after an answer (e.g. a distance driven), leave.
 
         Ends early, with `report.stalled` saying why, when the server stops answering for
         `stall_timeout_s` or closes the connection.
@@ -257,7 +263,8 @@ class UnityClient:
             pinger.start()
             self._emit_telemetry()  # the first "open": the WebSocket itself opened
             answered = 0
-            while answered < frames and not self._done.is_set():
+            limit = float("inf") if frames is None else frames
+            while answered < limit and not self._done.is_set():
                 try:
                     text = self._ws.recv()
                 except websocket.WebSocketTimeoutException:
@@ -276,6 +283,8 @@ class UnityClient:
                     answered = after
                     if progress is not None:
                         progress(answered)
+                    if until is not None and until():
+                        break
         finally:
             self._done.set()
             self._leave()

@@ -28,3 +28,14 @@ class PIController:
         self.integral = min(max(self.integral + error, -bound), bound)
         throttle = self.kp * error + self.ki * self.integral
         return min(max(throttle, -1.0), 1.0)
+
+
+def telemetry_kinematics(speed_mps: float) -> dict[str, float | None]:
+    """The policy's kinematics dict from the simulator's telemetry: speed and nothing else."""
+    return {
+        "speed_mps": speed_mps,
+        "accel_mps2": None,
+        "heading_deg": None,
+        "curb_distance_m": None,
+        "yaw_rate_dps": None,
+    }

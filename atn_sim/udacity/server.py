@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from atn_sim.udacity.control import PIController
+from atn_sim.udacity.control import PIController, telemetry_kinematics
 from atn_sim.udacity.protocol import (
     DEFAULT_MAX_IMAGE_BYTES,
     DEFAULT_PORT,
@@ -94,13 +94,7 @@ class _RateLimitedLog:
 
 def kinematics_from(tel: Telemetry) -> dict[str, float | None]:
     """The policy's kinematics dict: the simulator reports speed and nothing else."""
-    return {
-        "speed_mps": tel.speed_mps,
-        "accel_mps2": None,
-        "heading_deg": None,
-        "curb_distance_m": None,
-        "yaw_rate_dps": None,
-    }
+    return telemetry_kinematics(tel.speed_mps)
 
 
 def decode_frame(jpeg: bytes) -> tuple[np.ndarray, str | None]:

@@ -14,6 +14,8 @@ from cli.common import console, err_console, progress
 # The simulator sends telemetry as fast as answers come; the built-in one steps its world by
 # this much per telemetry frame, the Udacity recordings' ~15 Hz.
 DEFAULT_FPS = 15.0
+DEFAULT_FRAMES = 1000  # --connect without --km
+DEFAULT_KM = 10.0  # in-process
 EXIT_NO_SERVER = 1
 
 
@@ -31,26 +33,40 @@ def _socket_url(address: str) -> str:
     return parts.geturl()
 
 
-def _connect(url: str, track: str, frames: int, seed: int, culture: str, fps: float) -> None:
+def _connect(
+    url: str, track: str, frames: int | None, km: float | None, seed: int, culture: str, fps: float
+) -> None:
     from atn_sim.simulation import Simulation
     from atn_sim.udacity.client import SimCar, UnityClient
 
-    sim = Simulation(track=track, seed=seed)
+    target_m = None if km is None else km * 1000.0
+    # as in-process: resets skip road, so a policy that fails often needs up to twice the road
+    sim = Simulation(track=track, seed=seed, length_m=max(2.0 * (target_m or 0.0) + 2000.0, 3000.0))
     client = UnityClient(SimCar(sim, 1.0 / fps), url, culture=culture)
+    until = (
+        None if target_m is None else (lambda: sim.distance_m >= target_m or sim.remaining_m <= 0)
+    )
     with progress() as bar:
-        task = bar.add_task(f"{track} via {urlsplit(url).netloc}", total=frames)
+        if target_m is None:
+            task = bar.add_task(f"{track} via {urlsplit(url).netloc}, frames", total=frames)
+            done = lambda n: bar.update(task, completed=n)  # noqa: E731
+        else:
+            task = bar.add_task(
+                f"{track} via {urlsplit(url).netloc}, metres", total=round(target_m)
+            )
+            done = lambda _n: bar.update(task, completed=sim.distance_m)  # noqa: E731
         try:
-            report = client.run(frames, lambda n: bar.update(task, completed=n))
+            report = client.run(frames, done, until)
         except OSError as exc:
             err_console.print(f"[red]error:[/red] cannot connect to {url}: {exc}")
             raise typer.Exit(EXIT_NO_SERVER) from None
-    st = sim.state
-    km = st.distance_m / 1000
-    per10 = st.failures / km * 10 if km > 0 else float("nan")
+    km_done = sim.distance_m / 1000
+    per10 = sim.failures / km_done * 10 if km_done > 0 else float("nan")
     console.print(
-        f"{len(report.steers)} frames steered ({report.manual_received} manual), "
-        f"{km:.3f} km, {st.failures} failures ({per10:.2f} per 10 km), "
-        f"{report.pings_sent} pings / {report.pongs_received} pongs",
+        f"{track} via {urlsplit(url).netloc}: {per10:.2f} failures per 10 km ({sim.failures} in "
+        f"{km_done:.2f} km, {fps:g} Hz, camera center); {len(report.steers)} frames steered "
+        f"({report.manual_received} manual), {report.pings_sent} pings / "
+        f"{report.pongs_received} pongs",
         highlight=False,
     )
     if report.stalled:
@@ -59,7 +75,14 @@ def _connect(url: str, track: str, frames: int, seed: int, culture: str, fps: fl
 
 
 def _closed_loop(
-    run: Path, track: str, km: float, seed: int, device: str, hz: float | None
+    run: Path,
+    track: str,
+    km: float,
+    seed: int,
+    device: str,
+    hz: float | None,
+    speed: float | None,
+    kinematics: str,
 ) -> None:
     import atn_sim
     from atn_model.evaluate import control_hz_of
@@ -75,6 +98,8 @@ def _closed_loop(
             km,
             seed,
             control_hz=hz,
+            speed_mph=speed,
+            kinematics=kinematics,
             on_step=lambda sim, _s: bar.update(task, completed=sim.distance_m),
         )
     console.print(f"{run.name} on {track}: {result.summary()}", highlight=False)
@@ -92,8 +117,14 @@ def simulate(
         ),
     ] = None,
     track: Annotated[str, typer.Option(help="desert, suburb or mountain.")] = "suburb",
-    frames: Annotated[int, typer.Option(help="Telemetry frames to drive with --connect.")] = 1000,
-    km: Annotated[float, typer.Option(help="Distance to drive in-process, km.")] = 10.0,
+    frames: Annotated[
+        int | None,
+        typer.Option(help="Telemetry frames to drive with --connect; default 1000 without --km."),
+    ] = None,
+    km: Annotated[
+        float | None,
+        typer.Option(help="Distance to drive, km; default 10 in-process."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Track and traffic seed.")] = 0,
     culture: Annotated[
         str, typer.Option(help="Number format of the client's locale: en-US, de-DE, fr-FR.")
@@ -109,19 +140,47 @@ def simulate(
             "on, as evaluate drives it."
         ),
     ] = None,
+    speed: Annotated[
+        float | None,
+        typer.Option(
+            help="In-process: hold this speed (mph) with the drive server's PI controller "
+            "instead of the track's speed profile, as `drive --speed` does."
+        ),
+    ] = None,
+    kinematics: Annotated[
+        str,
+        typer.Option(
+            help="In-process: what RUN is told besides the image: all (the simulator's "
+            "kinematics) or speed (what the simulator's telemetry carries, as when served)."
+        ),
+    ] = "all",
 ) -> None:
     """Drive the built-in simulator: give RUN for an in-process closed loop that counts
     failures per 10 km, or --connect to steer it through any Udacity drive server.
 
-    Example: atn-data simulate --connect ws://127.0.0.1:4567 --frames 2000
+    The two agree: `drive RUN --speed 25` driven by `simulate --connect ... --km 1 --fps 15`
+    counts the failures `simulate RUN --km 1 --hz 15 --speed 25 --kinematics speed` does.
+
+    Example: atn-data simulate --connect ws://127.0.0.1:4567 --km 1
     Example: atn-data simulate runs/atn --track suburb --km 10
     """
+    from atn_sim.closed_loop import KINEMATICS
+
     if (run is None) == (connect is None):
         raise typer.BadParameter("give either RUN or --connect, not both or neither")
+    for name, value in (("--km", km), ("--frames", frames), ("--fps", fps), ("--hz", hz)):
+        if value is not None and not value > 0:
+            raise typer.BadParameter(f"must be > 0, not {value}", param_hint=name)
+    if kinematics not in KINEMATICS:
+        raise typer.BadParameter(f"one of {', '.join(KINEMATICS)}", param_hint="--kinematics")
     if connect is not None:
-        _connect(_socket_url(connect), track, frames, seed, culture, fps)
+        if frames is None and km is None:
+            frames = DEFAULT_FRAMES
+        _connect(_socket_url(connect), track, frames, km, seed, culture, fps)
     else:
-        _closed_loop(run, track, km, seed, device, hz)
+        if frames is not None:
+            raise typer.BadParameter("--frames is for --connect; give --km", param_hint="--frames")
+        _closed_loop(run, track, km or DEFAULT_KM, seed, device, hz, speed, kinematics)
 
 
 def register(app: typer.Typer) -> None:

@@ -133,9 +133,25 @@ def test_simulate_run_in_process_prints_failures_per_10km(run_cli, nvidia_run):
     assert "failures per 10 km" in res.out and "pilotnet" in res.out
 
 
+def test_simulate_run_as_served_holds_a_set_speed(run_cli, nvidia_run):
+    args = ("--quiet", "simulate", str(nvidia_run), "--km", "0.03", "--hz", "15")
+    res = run_cli(*args, "--speed", "25", "--kinematics", "speed")
+    assert res.code == 0, res.err
+    assert "in 0.03 km, 15 Hz" in res.out
+
+
 def test_simulate_needs_run_or_connect(run_cli, nvidia_run):
     assert run_cli("simulate").code == 2
     assert run_cli("simulate", str(nvidia_run), "--connect", "ws://127.0.0.1:1").code == 2
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [("--kinematics", "heading"), ("--km", "0"), ("--frames", "10"), ("--hz", "-1")],
+)
+def test_simulate_refuses_bad_settings_in_one_line(run_cli, nvidia_run, bad):
+    res = run_cli("simulate", str(nvidia_run), *bad)
+    assert res.code == 2 and bad[0] in res.err
 
 
 def test_simulate_connect_reports_no_server(run_cli):

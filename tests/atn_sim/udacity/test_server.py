@@ -3,8 +3,6 @@ Udacity simulator's Unity client does, driven by the drive server and a policy."
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
@@ -13,68 +11,12 @@ from atn_data.layout import CAMERA_FRONT, MODEL_STEERING
 from atn_data.reader import RecordingReader
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, UnityClient
-from atn_sim.udacity.protocol import URL_PATH
-from atn_sim.udacity.server import DriveConfig, DriveServer, Pilot
+from atn_sim.udacity.server import DriveConfig, Pilot
+from tests.fixtures.policies import LaneFollower
 from tests.fixtures.seeds import seed
+from tests.fixtures.serving import recordings_closed, url
 
 DT_S = 1 / 15
-
-
-def yellow_x(rgb: np.ndarray, r0: int, r1: int) -> float | None:
-    """Mean column of the centre line's yellow paint in rows r0..r1."""
-    band = rgb[r0:r1].astype(np.int16)
-    r, g, b = band[..., 0], band[..., 1], band[..., 2]
-    xs = np.nonzero((r > 150) & (g > 120) & (b < 100) & (r - b > 80))[1]
-    return float(xs.mean()) if len(xs) >= 5 else None
-
-
-class LaneFollower:
-    """A pure-numpy policy: keep the yellow centre line where it is seen from the lane centre,
-    near rows for the offset, far rows for the heading (about 32 px per metre near)."""
-
-    def __init__(self, reference: np.ndarray, k: float = 6.0, k_heading: float = 0.25) -> None:
-        self.near, self.far = yellow_x(reference, 110, 125), yellow_x(reference, 88, 98)
-        assert self.near is not None and self.far is not None
-        self.k, self.k_heading = k, k_heading
-        self.calls = 0
-        self.resets = 0
-
-    def reset(self) -> None:
-        self.resets += 1
-
-    def __call__(self, rgb: np.ndarray, kinematics: dict) -> float:
-        assert rgb.shape == (160, 320, 3) and rgb.dtype == np.uint8
-        assert kinematics["speed_mps"] is not None and kinematics["heading_deg"] is None
-        self.calls += 1
-        near, far = yellow_x(rgb, 110, 125), yellow_x(rgb, 88, 98)
-        if near is None:
-            return 0.0
-        heading = 0.0 if far is None else (far - self.far) - (near - self.near)
-        return float(-self.k * (self.near - near) / 32.0 + self.k_heading * heading)
-
-
-@pytest.fixture
-def serving():
-    """Start a DriveServer on an ephemeral port; yields a function that starts one."""
-    running = []
-
-    def start(make_pilot) -> DriveServer:
-        srv = DriveServer(make_pilot, port=0)
-        ready, stop = threading.Event(), threading.Event()
-        thread = threading.Thread(target=srv.serve, args=(ready, stop), daemon=True)
-        thread.start()
-        assert ready.wait(10)
-        running.append((stop, thread))
-        return srv
-
-    yield start
-    for stop, thread in running:
-        stop.set()
-        thread.join(10)
-
-
-def url(srv: DriveServer) -> str:
-    return f"ws://127.0.0.1:{srv.port}{URL_PATH}"
 
 
 @pytest.mark.slow
@@ -114,22 +56,12 @@ def test_drives_the_builtin_simulator_through_the_server(serving, tmp_path):
     # the two frames still in flight when the client left may or may not have been answered
     assert len(report.steers) <= policy.calls <= len(report.steers) + 2 and policy.resets == 1
 
-    srv_stop_wait(recorders)
+    recordings_closed(recorders)
     with RecordingReader(recorders[0].path) as rec:
         assert rec.message_count(CAMERA_FRONT) == policy.calls
         model = [m.value["angle_deg"] for m in rec.messages([MODEL_STEERING])]
     sent = np.clip(np.array(model[: len(steers)]) / 25.0, -1, 1)
     assert np.allclose(sent, steers, atol=1e-5)  # what arrived is what the server sent
-
-
-def srv_stop_wait(recorders, timeout_s: float = 5.0) -> None:
-    """The recorder is closed by the server when the client's disconnect arrives."""
-    import time
-
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and any(r.path is None or not r.path.exists() for r in recorders):
-        time.sleep(0.02)
-    assert recorders and all(r.path is not None and r.path.exists() for r in recorders)
 
 
 class NumericPilot(Pilot):
@@ -180,3 +112,11 @@ def test_simulate_connect_cli(serving, run_cli):
     )
     assert res.code == 0, res.err
     assert "40 frames" in res.out and "failures" in res.out
+
+
+def test_simulate_connect_drives_a_distance(serving, run_cli):
+    sim = Simulation(track="suburb", seed=seed(0), traffic=False)
+    srv = serving(lambda: Pilot(LaneFollower(sim.render("center")), DriveConfig(speed_mph=25)))
+    res = run_cli("--quiet", "simulate", "--connect", f"ws://127.0.0.1:{srv.port}", "--km", "0.05")
+    assert res.code == 0, res.err
+    assert "0.00 failures per 10 km (0 in 0.05 km, 15 Hz" in res.out
