@@ -147,7 +147,8 @@ def _record(clip: CommaClip, cam_tmp: Path, progress) -> dict[str, np.ndarray]:
             cols["app_v_yaw"][k] = st.yaw_rate_dps
             cols["standstill"][k] = 1.0 if st.speed_mps < 0.05 else 0.0
             # The people in comma's car ease speed changes: 2 m/s^2 braking, 1.5 speeding up.
-            want = _target_speed(clip, k * dt, phase)
+            # ... and slow for the bends as the track's speed profile says.
+            want = min(_target_speed(clip, k * dt, phase), sim.target_speed_mps)
             target += max(-2.0 * dt, min(1.5 * dt, want - target))
             driver.target_speed_mps = target
             steer, pedal = driver.act(sim, dt)

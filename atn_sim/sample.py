@@ -2,6 +2,10 @@
 drivers, suburb and mountain test drives in the Udacity simulator's format, and highway clips
 in the Comma format with a night clip and a traffic jam. Clips are independent and seeded, so
 they are recorded in parallel worker processes and the result does not depend on the order.
+
+Two presets: `demo`, small enough for the main command to finish in minutes, and `benchmark`,
+three times the driving (twice the laps per driver, longer test drives, eight Comma clips), for
+tables whose rows differ by more than the seed noise.
 """
 
 from __future__ import annotations
@@ -22,11 +26,31 @@ from atn_sim.record_comma import CommaClip, write_comma
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UdacityClip, write_udacity
 from atn_sim.track import make_track, stream_seed
 
-DEFAULT_MINUTES = 12.0
 # Shares of the driving minutes: desert training drives, each test track, the Comma clips.
 SHARE_DESERT, SHARE_TEST, SHARE_COMMA = 0.65, 0.0625, 0.225
-LAPS_PER_DRIVER = 2  # "six people, each driving the desert track twice"
-N_COMMA = 4  # one with a jam, one at night, two plain: a clip-wise split keeps a day clip
+
+
+@dataclass(frozen=True)
+class SamplePreset:
+    """How big a sample is: minutes of driving in all, laps per desert driver, Comma clips
+    (the first in a jam, the second at night, the rest plain day driving)."""
+
+    name: str
+    minutes: float
+    laps_per_driver: int
+    comma_clips: int
+
+
+PRESETS = {
+    # "six people, each driving the desert track twice"; four Comma clips, so that a clip-wise
+    # split keeps a day clip on each side.
+    "demo": SamplePreset("demo", 12.0, 2, 4),
+    # Three times the driving: 24 desert laps (recoveries in each), test drives of about
+    # 2 minutes a track, six day Comma clips of about a minute besides the jam and night ones.
+    "benchmark": SamplePreset("benchmark", 36.0, 4, 8),
+}
+DEFAULT_PRESET = "demo"
+DEFAULT_MINUTES = PRESETS[DEFAULT_PRESET].minutes
 
 
 @dataclass(frozen=True)
@@ -37,6 +61,7 @@ class SamplePlan:
     seed: int
     udacity: tuple[UdacityClip, ...]
     comma: tuple[CommaClip, ...]
+    preset: str = DEFAULT_PRESET
 
     def frames(self) -> int:
         """Expected camera frames (Udacity rows + Comma frames), for progress bars."""
@@ -52,8 +77,15 @@ def _comma_name(rng: np.random.Generator, night: bool) -> str:
     return t.strftime("%Y-%m-%d--%H-%M-%S")
 
 
-def plan_sample(minutes: float = DEFAULT_MINUTES, seed: int = 0) -> SamplePlan:
-    """The clips of a sample of about `minutes` minutes of driving in all."""
+def plan_sample(
+    minutes: float | None = None, seed: int = 0, preset: str = DEFAULT_PRESET
+) -> SamplePlan:
+    """The clips of a sample of about `minutes` minutes of driving in all (default: the
+    preset's), laid out as `preset` says."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}, not {preset!r}")
+    pre = PRESETS[preset]
+    minutes = pre.minutes if minutes is None else minutes
     if not (minutes > 0 and math.isfinite(minutes)):
         raise ValueError(f"minutes must be a positive number, not {minutes}")
     rng = np.random.default_rng(stream_seed("sample", seed))
@@ -61,12 +93,13 @@ def plan_sample(minutes: float = DEFAULT_MINUTES, seed: int = 0) -> SamplePlan:
     desert = make_track("desert", seed)
     udacity: list[UdacityClip] = []
     day = datetime(2017, 3, 14, 9, 30) + timedelta(days=int(rng.integers(0, 200)))
-    lap_s = total_s * SHARE_DESERT / (len(STYLES) * LAPS_PER_DRIVER)
+    laps = pre.laps_per_driver
+    lap_s = total_s * SHARE_DESERT / (len(STYLES) * laps)
     usable = desert.length_m - 600.0
     for d, style in enumerate(STYLES):
-        for lap in range(LAPS_PER_DRIVER):
-            k = d * LAPS_PER_DRIVER + lap
-            start = (k * usable / (len(STYLES) * LAPS_PER_DRIVER) + rng.uniform(0, 50)) % usable
+        for lap in range(laps):
+            k = d * laps + lap
+            start = (k * usable / (len(STYLES) * laps) + rng.uniform(0, 50)) % usable
             udacity.append(
                 UdacityClip(
                     f"desert-driver{d + 1}-lap{lap + 1}",
@@ -91,9 +124,9 @@ def plan_sample(minutes: float = DEFAULT_MINUTES, seed: int = 0) -> SamplePlan:
                 started=day + timedelta(hours=3, minutes=10 * j),
             )
         )
-    clip_s = total_s * SHARE_COMMA / N_COMMA
+    clip_s = total_s * SHARE_COMMA / pre.comma_clips
     comma = []
-    for j in range(N_COMMA):
+    for j in range(pre.comma_clips):
         night = j == 1
         jam = (0.2 * clip_s, 0.85 * clip_s) if j == 0 else None
         comma.append(
@@ -107,7 +140,7 @@ def plan_sample(minutes: float = DEFAULT_MINUTES, seed: int = 0) -> SamplePlan:
                 style=("smooth", "late", "cautious", "sporty")[j % 4],
             )
         )
-    return SamplePlan(minutes, seed, tuple(udacity), tuple(comma))
+    return SamplePlan(minutes, seed, tuple(udacity), tuple(comma), preset)
 
 
 def _run(job: tuple[str, object], out: str) -> tuple[str, int]:
@@ -122,10 +155,11 @@ def _run(job: tuple[str, object], out: str) -> tuple[str, int]:
 
 def write_sample(
     out: str | Path,
-    minutes: float = DEFAULT_MINUTES,
+    minutes: float | None = None,
     seed: int = 0,
     workers: int | None = None,
     progress: Callable[[int], None] | None = None,
+    preset: str = DEFAULT_PRESET,
 ) -> SamplePlan:
     """Write the sample under `out` (udacity/<clip>/, comma/{camera,log}/<clip>.h5 and a
     sample.json listing the plan). Refuses a folder that already holds a sample."""
@@ -133,7 +167,7 @@ def write_sample(
     for sub in ("udacity", "comma"):
         if (out / sub).exists():
             raise FileExistsError(f"{out / sub} already exists")
-    plan = plan_sample(minutes, seed)
+    plan = plan_sample(minutes, seed, preset)
     (out / "udacity").mkdir(parents=True)
     (out / "comma").mkdir()
     # Longest first, so the two workers finish together.
@@ -153,7 +187,8 @@ def write_sample(
                 if progress:
                     progress(n)
     manifest = {
-        "minutes": minutes,
+        "preset": plan.preset,
+        "minutes": plan.minutes,
         "seed": seed,
         "udacity": [{**asdict(c), "started": c.started.isoformat()} for c in plan.udacity],
         "comma": [asdict(c) for c in plan.comma],

@@ -124,15 +124,17 @@ SPECS: dict[str, RoadSpec] = {
         lat_accel_mps2=2.6,
         heading_span_deg=150,
     ),
-    # Comma-like: three lanes each way, very gentle curves, highway speeds.
+    # Comma-like: three lanes each way, highway speeds, curves like the Bay Area freeways
+    # comma's clips were driven on (I-280: radii down to a few hundred metres), so a clip of a
+    # minute holds a bend or two and the steering wheel moves by several degrees.
     "highway": _spec(
         "highway",
         min_length_m=6000,
-        radius_m=(900, 2600),
-        arc_m=(150, 600),
-        clothoid_m=(120, 250),
-        straight_m=(300, 1200),
-        straight_prob=0.6,
+        radius_m=(300, 1000),
+        arc_m=(150, 450),
+        clothoid_m=(80, 180),
+        straight_m=(100, 500),
+        straight_prob=0.35,
         grade_max=0.02,
         grade_len_m=(400, 900),
         lane_width_m=3.7,

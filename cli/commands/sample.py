@@ -11,17 +11,30 @@ import typer
 from atn_data.errors import BadInputError
 from cli.common import console, progress
 
-# atn_sim.sample.DEFAULT_MINUTES, written out so that `--help` need not import the simulator
-# (numpy, OpenCV, h5py); tests/cli/test_startup.py checks that the two agree.
-DEFAULT_MINUTES = 12.0
+# atn_sim.sample.PRESETS' names and minutes, written out so that `--help` need not import the
+# simulator (numpy, OpenCV, h5py); tests/cli/test_startup.py checks that the two agree.
+PRESET_MINUTES = {"demo": 12.0, "benchmark": 36.0}
 
 
 def sample(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the sample into.")],
+    preset: Annotated[
+        str,
+        typer.Option(
+            "--preset",
+            help="demo (12 minutes of driving: the main command in minutes) or benchmark "
+            "(36 minutes, twice the laps per driver, eight Comma clips: for `ablate --preset "
+            "benchmark`).",
+        ),
+    ] = "demo",
     minutes: Annotated[
-        float,
-        typer.Option("--minutes", "-m", help="Minutes of driving in all (scales every clip)."),
-    ] = DEFAULT_MINUTES,
+        float | None,
+        typer.Option(
+            "--minutes",
+            "-m",
+            help="Minutes of driving in all (scales every clip); default: the preset's.",
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of tracks, drivers and traffic.")] = 0,
     workers: Annotated[
         int, typer.Option("--workers", help="Clips recorded in parallel (default: CPU count).")
@@ -32,21 +45,24 @@ def sample(
     traffic jam (Comma format).
 
     Example: atn-data sample --out sample && atn-data import sample/udacity/* sample/comma --out rec
+    Example: atn-data sample --preset benchmark --out bench
     """
     from atn_sim.sample import plan_sample, write_sample
 
-    if minutes <= 0:
+    if preset not in PRESET_MINUTES:
+        raise typer.BadParameter(f"one of {', '.join(PRESET_MINUTES)}", param_hint="--preset")
+    if minutes is not None and not minutes > 0:
         raise typer.BadParameter("must be positive", param_hint="--minutes")
     for sub in ("udacity", "comma"):
         if (out / sub).exists():
             raise BadInputError(out / sub, "already exists; choose an empty --out folder")
     if out.exists() and not out.is_dir():
         raise BadInputError(out, "is a file, not a folder")
-    plan = plan_sample(minutes, seed)
+    plan = plan_sample(minutes, seed, preset)
     started = time.perf_counter()
     with progress() as bar:
         task = bar.add_task("recording", total=plan.frames())
-        write_sample(out, minutes, seed, workers or None, lambda n: bar.advance(task, n))
+        write_sample(out, minutes, seed, workers or None, lambda n: bar.advance(task, n), preset)
         bar.update(task, completed=plan.frames())
     console.print(
         f"{len(plan.udacity)} Udacity clips and {len(plan.comma)} Comma clips in {out} "

@@ -11,6 +11,7 @@ import pytest
 
 from atn_data.layout import CAMERA_FRONT, KINEMATICS, LABELS, STEERING
 from atn_data.reader import RecordingReader
+from atn_sim.record_comma import CommaClip, _record
 from atn_sim.record_udacity import drive
 from atn_sim.sample import DEFAULT_MINUTES, plan_sample
 from tests.fixtures.seeds import seed
@@ -35,6 +36,33 @@ def test_plan_has_six_drivers_twice_on_desert_two_test_drives_and_comma_clips():
     assert half.udacity[0].duration_s == pytest.approx(plan.udacity[0].duration_s / 2)
     assert plan_sample(DEFAULT_MINUTES, seed=seed(0)) == plan
     assert plan_sample(DEFAULT_MINUTES, seed=seed(1)) != plan
+
+
+def test_the_benchmark_preset_triples_the_driving_and_keeps_the_test_roads():
+    demo, bench = plan_sample(seed=seed(0)), plan_sample(seed=seed(0), preset="benchmark")
+    assert bench.preset == "benchmark" and bench.minutes == 3 * demo.minutes
+    laps = [c for c in bench.udacity if c.track == "desert"]
+    assert len(laps) == 24 and len({c.style for c in laps}) == 6
+    assert len({round(c.start_s) for c in laps}) == 24  # each lap its own stretch of desert
+    tests = {c.name: c for c in bench.udacity if c.track != "desert"}
+    assert set(tests) == {"suburb-test-1", "mountain-test-1"}
+    for c in demo.udacity:
+        if c.track != "desert":  # the same roads, three times as long
+            assert (tests[c.name].track, tests[c.name].seed) == (c.track, c.seed)
+            assert tests[c.name].duration_s == pytest.approx(3 * c.duration_s)
+    assert len(bench.comma) == 8 and sum(c.night for c in bench.comma) == 1
+    assert sum(c.jam is not None for c in bench.comma) == 1
+    assert len({c.name for c in bench.comma}) == 8
+    with pytest.raises(ValueError, match="preset"):
+        plan_sample(seed=0, preset="huge")
+
+
+def test_comma_clips_steer_through_bends(tmp_path):
+    """The highway has bends, as comma's Bay Area freeways do: a day clip of the sample's
+    length moves the steering wheel by several degrees, not just the hands' noise."""
+    clip = CommaClip("2016-02-02--10-16-58", 40.0, seed=seed(0), start_s=300.0)
+    wheel = _record(clip, tmp_path / "cam.h5", None)["steering_angle"] / 10.0
+    assert wheel.std() > 1.5 and np.abs(wheel).max() > 4.0, (wheel.std(), np.abs(wheel).max())
 
 
 def test_default_desert_laps_cover_bends_with_sharp_turns_and_recoveries():

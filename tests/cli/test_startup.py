@@ -11,7 +11,7 @@ from tests.fixtures.recordings import Phase, write_comma
 from tests.fixtures.sources import COMMA_CLIP, write_comma_clip
 
 COMMANDS = ("ablate", "curate", "drive", "evaluate", "import", "info")
-COMMANDS += ("sample", "simulate", "train", "view")
+COMMANDS += ("pretrain", "sample", "simulate", "train", "view")
 # What a command's run needs decides what it may load; help needs none of these.
 MODEL = {"torch", "safetensors"}
 VIEWER = {"rerun"}
@@ -53,9 +53,9 @@ def test_values_written_out_for_help_match_their_source():
     """cli/ spells out a few defaults so that --help need not import torch or the simulator."""
     from atn_model.ablate import ROW_KEYS
     from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG
-    from atn_sim.sample import DEFAULT_MINUTES
+    from atn_sim.sample import PRESETS
     from cli.commands import ablate, sample, train
 
     assert ablate.ROW_KEYS_HELP == ", ".join(ROW_KEYS)
     assert train.DEFAULT_SIDE_CAMERAS_DEG == DEFAULT_SIDE_CAMERAS_DEG
-    assert sample.DEFAULT_MINUTES == DEFAULT_MINUTES
+    assert sample.PRESET_MINUTES == {k: p.minutes for k, p in PRESETS.items()}
