@@ -54,6 +54,7 @@ def _register() -> None:
         evaluate,
         import_cmd,
         info,
+        pretrain,
         sample,
         simulate,
         train,
@@ -66,6 +67,7 @@ def _register() -> None:
     evaluate.register(app)
     import_cmd.register(app)
     info.register(app)
+    pretrain.register(app)
     sample.register(app)
     simulate.register(app)
     train.register(app)
