@@ -405,5 +405,41 @@ def ablate(acfg: AblateConfig, track: Track = _no_track, log: Callable = lambda 
     return table
 
 
+@dataclass(frozen=True)
+class AblatePreset:
+    """Named settings of `ablate --preset`: rows, training budget, closed loop, seeds."""
+
+    rows: tuple[str, ...]
+    epochs: int
+    samples_per_epoch: int | None
+    closed_loop_km: float
+    seeds: tuple[int, ...]
+
+
+# `sample --preset benchmark`'s data: NVIDIA and the full ATN over three seeds, 5 km of closed
+# loop per track and seed (one failure is 2 per 10 km, 0.67 in the mean over the seeds).
+PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2))}
+
+
+def ablate_seeds(
+    acfg: AblateConfig, seeds: tuple[int, ...], track: Track = _no_track, log: Callable = print
+) -> dict:
+    """`ablate` once per seed into out/seed-N, then the mean±sd table into out (one seed:
+    `ablate` itself, into out)."""
+    from atn_model import seed_table
+
+    if len(seeds) == 1:
+        return ablate(replace(acfg, train=replace(acfg.train, seed=seeds[0])), track, log)
+    tables = []
+    for s in seeds:
+        log(f"seed {s}: into {acfg.out / f'seed-{s}'}")
+        sub = replace(acfg, out=acfg.out / f"seed-{s}", train=replace(acfg.train, seed=s))
+        tables.append(ablate(sub, track, log))
+    table = seed_table.combine(tables, list(seeds))
+    ckpt.write_json(acfg.out / "table.json", table)
+    ckpt.atomic_write(acfg.out / "table.md", seed_table.markdown(table).encode())
+    return table
+
+
 def load_table(path: Path) -> dict[str, Any]:
     return json.loads(Path(path).read_text())

@@ -13,6 +13,12 @@ from cli.common import console, track
 # The rows' keys as atn_model.ablate.ROW_KEYS names them, written out so that `--help` need not
 # import torch (tests/cli/test_startup.py checks that the two agree).
 ROW_KEYS_HELP = "nvidia, no-seg, no-lstm, no-flow, no-kinematics, base, vgg, resnet"
+# Defaults without a preset (atn_model.ablate.PRESETS holds the presets' own).
+DEFAULT_EPOCHS, DEFAULT_CLOSED_LOOP_KM = 3, 1.0
+# PRESETS["benchmark"] in words (tests/atn_model/test_seed_table.py checks that they agree).
+BENCHMARK_HELP = (
+    "rows nvidia,base, 4 epochs of 2000 windows, 5 km closed loop per track, seeds 0,1,2"
+)
 
 
 def _log(line: str) -> None:
@@ -24,6 +30,19 @@ def _rows(value: str, every: tuple[str, ...]) -> tuple[str, ...]:
     if value.strip() == "all":
         return every
     return tuple(r.strip() for r in value.split(",") if r.strip())
+
+
+def _seeds(value: str) -> tuple[int, ...]:
+    """--seeds as distinct integers."""
+    try:
+        seeds = tuple(int(x) for x in value.split(",") if x.strip())
+    except ValueError:
+        raise typer.BadParameter(
+            f"{value!r} is not a list of integers", param_hint="--seeds"
+        ) from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise typer.BadParameter(f"{value!r}: give distinct seeds", param_hint="--seeds")
+    return seeds
 
 
 def ablate_cmd(
@@ -39,15 +58,27 @@ def ablate_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for runs and the table.")] = Path(
         "ablation"
     ),
-    epochs: Annotated[int, typer.Option("--epochs", "-e", help="Epochs per network.")] = 3,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            help=f"benchmark: {BENCHMARK_HELP} (for `sample --preset benchmark` data). "
+            "Options given explicitly win.",
+        ),
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", "-e", help="Epochs per network [default: 3].")
+    ] = None,
     samples_per_epoch: Annotated[
         int | None, typer.Option("--samples-per-epoch", help="Cap windows drawn per epoch.")
     ] = None,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
     rows: Annotated[
-        str,
-        typer.Option("--rows", help=f"all, or a comma-separated subset of: {ROW_KEYS_HELP}."),
-    ] = "all",
+        str | None,
+        typer.Option(
+            "--rows", help=f"all (default), or a comma-separated subset of: {ROW_KEYS_HELP}."
+        ),
+    ] = None,
     pretrained_vgg: Annotated[
         Path | None, typer.Option("--pretrained-vgg", help="ImageNet VGG16-BN (safetensors).")
     ] = None,
@@ -58,8 +89,9 @@ def ablate_cmd(
         str, typer.Option("--prev-steering", help="Training: model | teacher.")
     ] = "model",
     closed_loop_km: Annotated[
-        float, typer.Option("--closed-loop-km", help="Simulator distance per track (km).")
-    ] = 1.0,
+        float | None,
+        typer.Option("--closed-loop-km", help="Simulator distance per track (km) [default: 1]."),
+    ] = None,
     side_cameras: Annotated[
         float | None,
         typer.Option(
@@ -78,6 +110,14 @@ def ablate_cmd(
     ] = False,
     workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            "--seeds",
+            help="Comma-separated seeds: one ablation per seed in OUT/seed-N, and the table "
+            "of mean±sd over them in OUT (overrides --seed).",
+        ),
+    ] = None,
 ) -> None:
     """Train and evaluate the paper's rows and write Table 1 (table.md, table.json).
 
@@ -87,8 +127,22 @@ def ablate_cmd(
     10 km by the recorded-data rule. Completed rows are reused when re-run.
 
     Example: atn-data ablate --sim sim-shards --comma comma-shards --epochs 3 --out ablation
+    Example: atn-data ablate --preset benchmark --sim bench/shards-sim --out bench/table
     """
-    from atn_model.ablate import ROW_KEYS, AblateConfig, ablate, column_of, markdown
+    from atn_model import seed_table
+    from atn_model.ablate import PRESETS, ROW_KEYS, AblateConfig, ablate_seeds, column_of, markdown
+
+    if preset is not None and preset not in PRESETS:
+        raise typer.BadParameter(f"one of {', '.join(PRESETS)}", param_hint="--preset")
+    pre = PRESETS.get(preset) if preset else None
+    if epochs is None:
+        epochs = pre.epochs if pre else DEFAULT_EPOCHS
+    if samples_per_epoch is None and pre:
+        samples_per_epoch = pre.samples_per_epoch
+    if closed_loop_km is None:
+        closed_loop_km = pre.closed_loop_km if pre else DEFAULT_CLOSED_LOOP_KM
+    row_keys = _rows(rows, ROW_KEYS) if rows else (pre.rows if pre else ROW_KEYS)
+    seed_list = _seeds(seeds) if seeds else (pre.seeds if pre else (seed,))
 
     for s in shards or []:
         if column_of(s) == "sim":
@@ -109,7 +163,7 @@ def ablate_cmd(
             sim=sim,
             comma=comma,
             out=out,
-            rows=_rows(rows, ROW_KEYS),
+            rows=row_keys,
             train=tcfg,
             pretrained={
                 "vgg": str(pretrained_vgg) if pretrained_vgg else None,
@@ -121,8 +175,9 @@ def ablate_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    table = ablate(acfg, track=track, log=_log)
-    console.print(markdown(table), highlight=False, markup=False, soft_wrap=True)
+    table = ablate_seeds(acfg, seed_list, track=track, log=_log)
+    text = seed_table.markdown(table) if "seeds" in table else markdown(table)
+    console.print(text, highlight=False, markup=False, soft_wrap=True)
     console.print(f"wrote {out}/table.md and {out}/table.json", highlight=False)
 
 

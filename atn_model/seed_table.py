@@ -1,0 +1,190 @@
+"""One ablation table over several seeds: each cell's mean and spread (sample standard
+deviation) across the seeds' tables, and the benchmark's targets checked on the means.
+
+A seed changes everything random in a row: weight initialisation, batch order, augmentation,
+the closed-loop tracks' layout and traffic. The spread is what tells two rows apart: a
+difference smaller than it is noise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from atn_model.ablate import CONSTANT_KEY, PAPER, _closed_loop_note
+from atn_model.evaluate import SIM_TRACKS
+
+# The cells of a column that hold numbers (lists: train/test, or one per closed-loop track).
+FIELDS = {
+    "sim": ("rmse_deg", "mce_deg", "closed_loop_failures_per_10km"),
+    "comma": ("rmse_deg", "mce_deg", "recorded_failures_per_10km"),
+}
+# Targets of issue 12 ("Done when"), on the mean over seeds.
+RMSE_RATIO_TARGET = 0.7
+
+
+def mean_sd(values: list[float | None]) -> tuple[float | None, float | None]:
+    """Mean and sample standard deviation of the values present (sd None below two)."""
+    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not xs:
+        return None, None
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, None
+    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+
+
+def _combine_cell(cells: list[dict[str, Any] | None], column: str) -> dict[str, Any] | None:
+    present = [c for c in cells if c]
+    if not present:
+        return None
+    out: dict[str, Any] = {}
+    for name in FIELDS[column]:
+        per_seed = [c[name] for c in present]
+        width = len(per_seed[0])
+        stats = [mean_sd([v[i] for v in per_seed]) for i in range(width)]
+        out[name] = {
+            "mean": [s[0] for s in stats],
+            "sd": [s[1] for s in stats],
+            "seeds": per_seed,
+        }
+    return out
+
+
+def combine(tables: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """The seeds' tables (as `ablate` returns them, same rows) as one table of means."""
+    if not tables or len(tables) != len(seeds):
+        raise ValueError("need one table per seed")
+    first = tables[0]
+    rows = []
+    for i, row in enumerate(first["rows"]):
+        combined = {"key": row["key"], "name": row["name"]}
+        for column in first["columns"]:
+            combined[column] = _combine_cell([t["rows"][i].get(column) for t in tables], column)
+        rows.append(combined)
+    table = {
+        "seeds": list(seeds),
+        "columns": first["columns"],
+        "rows": rows,
+        "settings": {**first["settings"], "training": first["settings"]["training"]},
+        "paper": first.get("paper", {}),
+        "per_seed": [f"seed-{s}/table.json" for s in seeds],
+    }
+    table["targets"] = targets(table)
+    return table
+
+
+def _mean(table: dict[str, Any], key: str, column: str, name: str, i: int) -> float | None:
+    row = next((r for r in table["rows"] if r["key"] == key), None)
+    cell = (row or {}).get(column)
+    return None if not cell else cell[name]["mean"][i]
+
+
+def targets(table: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each target of the benchmark, on the means: what, the figures, met or not (None: the
+    table lacks the rows or columns to say)."""
+    out = []
+    nv = _mean(table, "nvidia", "sim", "rmse_deg", 1)
+    atn = _mean(table, "base", "sim", "rmse_deg", 1)
+    if nv is not None and atn is not None:
+        ratio = atn / nv
+        out.append(
+            {
+                "target": f"ATN sim test RMSE <= {RMSE_RATIO_TARGET:g} x NVIDIA's",
+                "figures": f"{atn:.2f} / {nv:.2f} deg = {ratio:.2f}",
+                "met": ratio <= RMSE_RATIO_TARGET,
+            }
+        )
+    for i, track in enumerate(SIM_TRACKS):
+        if track == "desert":
+            continue
+        a = _mean(table, "base", "sim", "closed_loop_failures_per_10km", i)
+        n = _mean(table, "nvidia", "sim", "closed_loop_failures_per_10km", i)
+        if a is not None and n is not None:
+            out.append(
+                {
+                    "target": f"ATN closed-loop failures on {track} <= NVIDIA's",
+                    "figures": f"{a:.1f} / {n:.1f} per 10 km",
+                    "met": a <= n,
+                }
+            )
+    for column in table["columns"]:
+        floor = _mean(table, CONSTANT_KEY, column, "rmse_deg", 1)
+        if floor is None:
+            continue
+        for row in table["rows"]:
+            if row["key"] == CONSTANT_KEY:
+                continue
+            v = _mean(table, row["key"], column, "rmse_deg", 1)
+            if v is not None:
+                out.append(
+                    {
+                        "target": f"{row['key']} beats the constant on {column} test RMSE",
+                        "figures": f"{v:.2f} / {floor:.2f} deg",
+                        "met": v < floor,
+                    }
+                )
+    return out
+
+
+def _pm(cell: dict[str, Any], name: str, digits: int) -> str:
+    parts = []
+    for m, sd in zip(cell[name]["mean"], cell[name]["sd"], strict=True):
+        if m is None:
+            parts.append("n/a")
+        elif sd is None:
+            parts.append(f"{m:.{digits}f}")
+        else:
+            parts.append(f"{m:.{digits}f}±{sd:.{digits}f}")
+    return " / ".join(parts)
+
+
+def markdown(table: dict[str, Any]) -> str:
+    """Table 1's layout with mean±sd over the seeds, the paper's figures and the targets."""
+    cols = table["columns"]
+    head, rule = "| Networks |", "|---|"
+    for c in ("sim", "comma"):
+        if c in cols:
+            head += f" {c.capitalize()} RMSE | {c.capitalize()} MCE | {c.capitalize()} Fail/10km |"
+            rule += "---|---|---|"
+    lines = [head, rule]
+    for row in table["rows"]:
+        line = f"| {row['name']} |"
+        for c in ("sim", "comma"):
+            if c not in cols:
+                continue
+            cell = row.get(c)
+            if not cell:
+                line += " | | |"
+                continue
+            fails = FIELDS[c][2]
+            if c == "comma":  # the test split's figure, as Table 1 gives it
+                cell = {**cell, fails: {k: v[1:] for k, v in cell[fails].items()}}
+            line += f" {_pm(cell, 'rmse_deg', 2)} | {_pm(cell, 'mce_deg', 2)} |"
+            line += f" {_pm(cell, fails, 1)} |"
+        lines.append(line)
+    seeds = ", ".join(str(s) for s in table["seeds"])
+    notes = [
+        "",
+        f"Mean±sd over seeds {seeds} (sample standard deviation; each seed's table is in "
+        "seed-N/table.md). RMSE and MCE in degrees, train / test; simulator failures per 10 km "
+        "closed loop on desert / suburb / mountain; Comma failures per 10 km by the "
+        "recorded-data rule, test split.",
+        *_closed_loop_note(table),
+        f"Training per seed: {table['settings']['training']}.",
+        "",
+        "The paper's Table 1 (test RMSE; failures per 10 km):",
+    ]
+    for row in table["rows"]:
+        if row["key"] in PAPER:
+            p = PAPER[row["key"]]
+            notes.append(
+                f"- {row['name']}: sim {p[0][1]:g} deg, fails {'/'.join(f'{x:g}' for x in p[2])}; "
+                f"comma {p[3][1]:g} deg, fails {p[5]:g}"
+            )
+    if table.get("targets"):
+        notes += ["", "Targets (on the means):"]
+        for t in table["targets"]:
+            mark = "met" if t["met"] else "NOT met"
+            notes.append(f"- {t['target']}: {t['figures']}: {mark}")
+    return "\n".join(lines + notes) + "\n"

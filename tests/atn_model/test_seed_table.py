@@ -1,0 +1,105 @@
+"""`ablate --seeds`: the table of mean±sd over seeds, and the benchmark's targets read off it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from atn_model import seed_table
+from atn_model.ablate import PRESETS
+
+
+def _row(key, rmse_test, fails, comma_rmse=None):
+    row = {
+        "key": key,
+        "name": key.upper(),
+        "sim": {
+            "rmse_deg": [1.0, rmse_test],
+            "mce_deg": [0.1, 0.2],
+            "closed_loop_failures_per_10km": fails,
+            "recorded_failures_per_10km": [0.0, 0.0],
+        },
+    }
+    if comma_rmse is not None:
+        row["comma"] = {
+            "rmse_deg": [2.0, comma_rmse],
+            "mce_deg": [0.3, 0.4],
+            "recorded_failures_per_10km": [1.0, 3.0],
+        }
+    return row
+
+
+def _table(nv, atn, const=3.0, fails_nv=(0.0, 4.0, 8.0), fails_atn=(0.0, 2.0, 10.0)):
+    return {
+        "columns": {"sim": "s", "comma": "c"},
+        "rows": [
+            _row("constant", const, [100.0, 200.0, 300.0], 4.0),
+            _row("nvidia", nv, list(fails_nv), 3.5),
+            _row("base", atn, list(fails_atn), 3.0),
+        ],
+        "settings": {"training": "1 epochs", "closed_loop_km": 5.0, "prev_steering": "x"},
+        "paper": {},
+    }
+
+
+def test_cells_are_means_with_sample_spread_and_the_seeds_kept():
+    table = seed_table.combine([_table(2.0, 1.0), _table(2.2, 1.4), _table(1.8, 1.2)], [0, 1, 2])
+    base = table["rows"][2]["sim"]["rmse_deg"]
+    assert base["mean"][1] == pytest.approx(1.2) and base["sd"][1] == pytest.approx(0.2)
+    assert base["seeds"] == [[1.0, 1.0], [1.0, 1.4], [1.0, 1.2]]
+    assert table["rows"][1]["sim"]["rmse_deg"]["sd"][0] == 0.0
+    md = seed_table.markdown(table)
+    assert "| BASE | 1.00±0.00 / 1.20±0.20 |" in md
+    assert "Mean±sd over seeds 0, 1, 2" in md and "one failure is 2 per 10 km" in md
+    json.dumps(table)  # table.json holds it as it is
+
+
+def test_targets_are_checked_on_the_means():
+    met = {
+        t["target"]: t["met"]
+        for t in seed_table.targets(
+            seed_table.combine([_table(2.0, 1.2), _table(2.0, 1.8)], [0, 1])
+        )
+    }
+    assert met["ATN sim test RMSE <= 0.7 x NVIDIA's"] is False  # 1.5 / 2.0 = 0.75
+    assert met["ATN closed-loop failures on suburb <= NVIDIA's"] is True
+    assert met["ATN closed-loop failures on mountain <= NVIDIA's"] is False
+    assert met["nvidia beats the constant on comma test RMSE"] is True
+    assert "ATN closed-loop failures on desert <= NVIDIA's" not in met
+    better = seed_table.targets(seed_table.combine([_table(2.0, 1.2), _table(2.0, 1.4)], [0, 1]))
+    assert better[0]["met"] is True and better[0]["figures"] == "1.30 / 2.00 deg = 0.65"
+
+
+def test_one_table_per_seed_is_needed():
+    with pytest.raises(ValueError):
+        seed_table.combine([_table(2.0, 1.0)], [0, 1])
+
+
+def test_cli_ablate_over_two_seeds(train_data, tmp_path, run_cli):
+    out = tmp_path / "bench"
+    args = ["-q", "ablate", "--sim", train_data["sim"], "--rows", "nvidia", "--epochs", "1"]
+    args += ["--batch-size", "8", "--samples-per-epoch", "16", "--closed-loop-km", "0.02"]
+    res = run_cli(*args, "--seeds", "3,4", "--out", out)
+    assert res.code == 0, res.err
+    table = json.loads((out / "table.json").read_text())
+    assert table["seeds"] == [3, 4] and [r["key"] for r in table["rows"]] == ["constant", "nvidia"]
+    for s in (3, 4):
+        one = json.loads((out / f"seed-{s}" / "table.json").read_text())
+        assert f"seed {s}" in one["settings"]["training"]
+    per_seed = table["rows"][1]["sim"]["rmse_deg"]["seeds"]
+    assert len(per_seed) == 2 and per_seed[0] != per_seed[1]  # two trainings, not one twice
+    assert "±" in (out / "table.md").read_text() and "Targets" in res.out
+    assert run_cli("ablate", "--sim", train_data["sim"], "--seeds", "1,1").code == 2
+    assert run_cli("ablate", "--sim", train_data["sim"], "--preset", "huge").code == 2
+
+
+def test_the_benchmark_preset_is_what_its_help_says():
+    from cli.commands import ablate
+
+    pre = PRESETS["benchmark"]
+    assert ablate.BENCHMARK_HELP == (
+        f"rows {','.join(pre.rows)}, {pre.epochs} epochs of {pre.samples_per_epoch} windows, "
+        f"{pre.closed_loop_km:g} km closed loop per track, seeds "
+        f"{','.join(str(s) for s in pre.seeds)}"
+    )
