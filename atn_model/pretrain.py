@@ -49,6 +49,7 @@ import schemas
 from atn_data import __version__
 from atn_data.errors import BadInputError, OutputExistsError
 from atn_data.flow import DisFlow
+from atn_data.safe_write import output_error
 from atn_model import checkpoint as ckpt
 from atn_model import preprocess, reproducibility
 from atn_model.atn import ATN
@@ -168,6 +169,8 @@ def open_set(
             segset.write_segmentation_set(
                 path, plan, pcfg.workers, lambda n: [next(bar, None) for _ in range(n)]
             )
+        except OSError as exc:
+            raise output_error(path, exc) from exc
         finally:
             for _ in bar:
                 pass

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,6 +67,18 @@ def test_segnet_only_and_other_backbones(tmp_path, set_file):
     atn = ATN(ModelConfig(backbone="resnet"))
     rep = ckpt.load_matching(atn, ckpt.run_weights(res.run), "pre", strip_prefixes=False)
     assert sorted(rep.loaded) == _keys(atn, ("segnet.",)) and not rep.shape_mismatch
+
+
+def test_brightness_is_train_augment_brightness_in_closed_form(set_file):
+    from atn_data.augment import brightness
+    from atn_model.pretrain import scale_value
+
+    prev, frame, _labels = segset.SegmentationSet(set_file).arrays(2)
+    pair = np.stack([prev, frame])
+    for factor in (0.3, 0.8, 1.2):
+        a = brightness({"frames": pair}, factor)["frames"].astype(int)
+        b = scale_value(pair, factor).astype(int)
+        assert np.abs(a - b).max() <= 1 and (a != b).mean() < 0.1  # float rounding
 
 
 def test_region_targets_are_class_fractions():
