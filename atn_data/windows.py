@@ -38,6 +38,8 @@ SIDE_SIGN = {"left": 1.0, "right": -1.0}  # left sees the car as moved left: ste
 # recordings are the ones with a ground-truth sidecar (provenance parameter `sidecar`).
 BUILTIN_SIM_SIDE_OFFSET_M = 0.8
 SPLITS = ("train", "test")
+# Keys of a run batch (`WindowDataset.run_batch`) that hold each frame once; the rest: per window.
+FRAME_KEYS = ("frames", "flow", "labels", "labels_mask")
 Sample = dict[str, np.ndarray]
 Augment = Callable[[Sample, np.random.Generator], Sample]
 
@@ -82,6 +84,13 @@ def _decode(buf: bytes, flags: int) -> np.ndarray:
     return img
 
 
+def _pick_camera(u: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Camera per uniform draw `u`: front or one of the side cameras `ok` (n, 2) allows."""
+    pick = np.floor(u * (1 + ok.sum(axis=1))).astype(np.int64)  # 0: front, k: k-th side
+    first_side = np.where(ok[:, 0], 1, 2)
+    return np.select([pick == 0, pick == 1], [0, first_side], 2).astype(np.int8)
+
+
 class WindowDataset:
     """`ds[i]` is the window of `window` consecutive frames ending at the i-th window end, as a
     dict of numpy arrays (docs/interfaces.md, "Window reader"). Windows never cross a segment:
@@ -115,7 +124,7 @@ class WindowDataset:
         self.side_cameras_deg = float(side_cameras_deg)
         self.side_offset_m = None if side_offset_m is None else float(side_offset_m)
         self.epoch = 0
-        self._camera_draw: tuple[int, np.ndarray] | None = None
+        self._camera_draw: tuple[int, np.ndarray, np.ndarray] | None = None
         m = read_manifest(self.root)
         if split is not None:
             m = m.filter(pl.col("split") == split)
@@ -158,6 +167,8 @@ class WindowDataset:
         self.side_cameras: tuple[str, ...] = tuple(
             n for j, n in enumerate(CAMERAS[1:]) if self._side_ok[:, j].any()
         )
+        # Run id of each window: windows i and j are one run of consecutive windows when equal.
+        self._breaks = np.concatenate([[0], np.cumsum(~self.continues())])
         clips = m["clip"].to_numpy()
         self.clips: list[str] = clips[self._ends].tolist()
         self._manifest = m
@@ -299,9 +310,10 @@ class WindowDataset:
         end = int(self._ends[i])
         return np.arange(end - self.window + 1, end + 1)
 
-    def _alloc(self, lead: tuple[int, ...]) -> Sample:
-        """Output arrays of the image-sized keys, for one window (lead ()) or a batch."""
-        w = self.window
+    def _alloc(self, lead: tuple[int, ...], frames: int | None = None) -> Sample:
+        """Output arrays of the image-sized keys, for one window (lead ()) or a batch; `frames`
+        per item instead of `window` (a run of windows)."""
+        w = self.window if frames is None else frames
         out = {"frames": np.empty((*lead, w, FRAME_H, FRAME_W, 3), np.uint8)}
         if self.flow is not None:
             out["flow"] = np.zeros((*lead, w, FRAME_H, FRAME_W, 2), np.float32)
@@ -313,8 +325,11 @@ class WindowDataset:
     def _fill(self, i: int, out: Sample) -> Sample:
         """Window i, its images decoded into the arrays of `out` (one copy per frame), from the
         camera drawn for it this epoch."""
-        rows = self.rows_of(i)
         camera = CAMERAS[self.cameras()[i]] if self.side_cameras_deg > 0 else "front"
+        return self._fill_rows(self.rows_of(i), camera, out)
+
+    def _fill_rows(self, rows: np.ndarray, camera: str, out: Sample) -> Sample:
+        """Consecutive rows of one segment, their images decoded into the arrays of `out`."""
         frames = out["frames"]
         for j, row in enumerate(rows.tolist()):
             self.frame_into(row, frames[j], camera)
@@ -351,6 +366,8 @@ class WindowDataset:
         sample["kinematics"], sample["kinematics_mask"] = kin, mask
 
     def _augmented(self, i: int, sample: Sample) -> Sample:
+        """`sample` (window i, or the run that starts at window i) augmented as one: the same
+        flip and brightness for all of its frames, drawn for (seed, epoch, i)."""
         if self.augment is None:
             return sample
         rng = np.random.default_rng([self.seed, self.epoch, i % len(self._ends)])
@@ -379,6 +396,60 @@ class WindowDataset:
                 out[key] = np.stack([s[key] for s in samples])
         return out
 
+    # -- runs of consecutive windows ----------------------------------------------------------
+    # Consecutive windows of a segment share all but one frame: a run of `count` windows reads
+    # count + window - 1 frames once (decode, DIS flow, labels, augmentation) instead of
+    # count * window, and a model encodes each of them once (`run_batch`'s `window_frames`).
+
+    def continues(self) -> np.ndarray:
+        """bool (len - 1,): window i + 1 is window i moved on by one frame, in the same segment."""
+        ends = self._ends
+        return (ends[1:] == ends[:-1] + 1) & (self._start[ends[1:]] == self._start[ends[:-1]])
+
+    def run_rows(self, first: int, count: int) -> np.ndarray:
+        """Manifest rows (of this split) of the run of `count` consecutive windows from window
+        `first`, oldest first: count + window - 1 rows of one segment."""
+        n = len(self._ends)
+        if count < 1 or not 0 <= first or first + count > n:
+            raise IndexError(f"run of {count} windows from {first} out of range for {n} windows")
+        if self._breaks[first + count - 1] != self._breaks[first]:
+            raise ValueError(f"windows {first}..{first + count - 1} are not one run of a segment")
+        end = int(self._ends[first + count - 1])
+        return np.arange(int(self._ends[first]) - self.window + 1, end + 1)
+
+    def run(self, first: int, count: int) -> Sample:
+        """The frames of the run of `count` windows from window `first` as one sample of
+        count + window - 1 frames (the keys of a window), from one camera (`run_camera`) and
+        augmented as one; a run of one window is that window, `ds[first]`."""
+        rows = self.run_rows(first, count)
+        camera = CAMERAS[self.run_camera(first, count)] if self.side_cameras_deg > 0 else "front"
+        sample = self._fill_rows(rows, camera, self._alloc((), len(rows)))
+        return self._augmented(first, sample)
+
+    def run_batch(self, runs) -> Sample:
+        """Runs `[(first, count), ...]` as one batch: the image-sized keys (`frames`, `flow`,
+        `labels`, `labels_mask`) hold each run's frames once, runs one after another (F frames
+        in all); `window_frames` (B, window) int64 gives, for each of the B = sum(count)
+        windows in run order, its frames' places among the F; the other keys are per window
+        (B, window, ...), as `batch` gives them. Window k of a run equals `ds[first + k]` when
+        both are unaugmented (augmentation is drawn once per run)."""
+        runs = [(int(f), int(c)) for f, c in runs]
+        if not runs:
+            raise ValueError("a batch needs at least one run")
+        parts = [self.run(f, c) for f, c in runs]
+        span = np.arange(self.window)
+        places, at = [], 0
+        for (_, count), part in zip(runs, parts, strict=True):
+            places.append(at + np.arange(count)[:, None] + span[None, :])
+            at += len(part["frames"])
+        window_frames = np.concatenate(places).astype(np.int64)
+        out: Sample = {}
+        for key in parts[0]:
+            cat = np.concatenate([p[key] for p in parts])
+            out[key] = cat if key in FRAME_KEYS else cat[window_frames]
+        out["window_frames"] = window_frames
+        return out
+
     # -- what a trainer and an evaluator need besides samples ---------------------------------
 
     def set_epoch(self, epoch: int) -> None:
@@ -390,20 +461,34 @@ class WindowDataset:
         """Camera of each window (int8, index into CAMERAS) for an epoch: with
         `side_cameras_deg` > 0 drawn uniformly among the front and the side cameras every frame
         of the window has, deterministic for (seed, epoch); all 0 (front) otherwise."""
+        return self._camera_draws(epoch)[0]
+
+    def _camera_draws(self, epoch: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(camera per window, the uniform draw behind it) for an epoch; a run of windows takes
+        the draw of its first window (`run_camera`)."""
         e = self.epoch if epoch is None else int(epoch)
         if self._camera_draw is not None and self._camera_draw[0] == e:
-            return self._camera_draw[1]
+            return self._camera_draw[1], self._camera_draw[2]
         n = len(self._ends)
         if self.side_cameras_deg <= 0 or not self.side_cameras:
-            draw = np.zeros(n, np.int8)
+            u, draw = np.zeros(n), np.zeros(n, np.int8)
         else:
             u = np.random.default_rng([self.seed, e, 2]).random(n)
-            ok = self._side_ok
-            pick = np.floor(u * (1 + ok.sum(axis=1))).astype(np.int64)  # 0: front, k: k-th side
-            first_side = np.where(ok[:, 0], 1, 2)
-            draw = np.select([pick == 0, pick == 1], [0, first_side], 2).astype(np.int8)
-        self._camera_draw = (e, draw)
-        return draw
+            draw = _pick_camera(u, self._side_ok)
+        self._camera_draw = (e, draw, u)
+        return draw, u
+
+    def run_camera(self, first: int, count: int) -> int:
+        """Camera (index into CAMERAS) of the run of `count` windows from window `first`, this
+        epoch: drawn as for its first window (`cameras`), among the cameras every frame of the
+        run has; for one window, that window's camera."""
+        draw, u = self._camera_draws()
+        if count == 1:
+            return int(draw[first])
+        if self.side_cameras_deg <= 0 or not self.side_cameras:
+            return 0
+        ok = self._side_ok[first : first + count].all(axis=0, keepdims=True)
+        return int(_pick_camera(u[first : first + 1], ok)[0])
 
     def epoch_indices(self, epoch: int | None = None) -> np.ndarray:
         """The paper's upsampling: each window repeated by its weight (a fractional part is

@@ -152,7 +152,30 @@ class ATN(nn.Module):
     # -- training -----------------------------------------------------------------------------
 
     def forward(self, batch: dict[str, Tensor], rollout: bool = False) -> dict[str, Tensor]:
-        """A collated window-reader batch to angles (B, w) and the auxiliary outputs."""
+        """A collated window-reader batch to angles (B, w) and the auxiliary outputs. A run batch
+        (`WindowDataset.run_batch`: frames (F, ...) with `window_frames` (B, T)) encodes each
+        frame once; its auxiliary outputs are per encoded frame, `encoded` (U,) naming those
+        frames and `window_encoded` (B, w) the places of each window's frames among them."""
+        if "window_frames" in batch:
+            feats, out = self._encode_shared(batch)
+        else:
+            feats, out = self._encode_windows(batch)
+        w = self.cfg.window
+        if self.cfg.kinematics:
+            steering = self.decode(
+                feats,
+                batch["kinematics"][:, -w:],
+                batch["kinematics_mask"][:, -w:],
+                batch["prev_steering"][:, -w:],
+                batch.get("prev_steering_mask", torch.ones_like(batch["prev_steering"]))[:, -w:],
+                rollout=rollout,
+            )
+        else:
+            steering = self.decode(feats)
+        return {"steering": steering, **out}
+
+    def _encode_windows(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
+        """Frames (B, T, ...) of a window batch, each window's own: features (B, w, F)."""
         frames = batch["frames"]
         prev_frames = None
         if self.flownet is not None:
@@ -166,21 +189,32 @@ class ATN(nn.Module):
         else:
             flow_px = None
         enc = self.encode(frames.flatten(0, 1), flow_px, prev_frames)
-        feats = enc["features"].view(b, t, -1)
-        if self.cfg.kinematics:
-            steering = self.decode(
-                feats,
-                batch["kinematics"][:, -w:],
-                batch["kinematics_mask"][:, -w:],
-                batch["prev_steering"][:, -w:],
-                batch.get("prev_steering_mask", torch.ones_like(batch["prev_steering"]))[:, -w:],
-                rollout=rollout,
-            )
-        else:
-            steering = self.decode(feats)
-        out = {"steering": steering}
-        out.update({k: v for k, v in enc.items() if k != "features"})
-        return out
+        feats = enc.pop("features").view(b, t, -1)
+        return feats, enc
+
+    def _encode_shared(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
+        """Frames (F, ...) of a run batch, each encoded once: features gathered per window."""
+        places = batch["window_frames"]
+        w = self.cfg.window
+        current = places[:, -w:]
+        encoded, inverse = torch.unique(current, sorted=True, return_inverse=True)
+        pick = lambda x: x if _is_all(encoded, len(x)) else x[encoded]  # noqa: E731
+        frames = batch["frames"]
+        prev_frames = None
+        if self.flownet is not None:  # the frame before each: column t - 1 of the same window
+            before = torch.empty_like(encoded)
+            before[inverse.flatten()] = places[:, -w - 1 : -1].flatten()
+            prev_frames = frames[before]
+        flow_px = batch.get("flow") if self.cfg.flow == "dis" else None
+        enc = self.encode(pick(frames), None if flow_px is None else pick(flow_px), prev_frames)
+        feats = enc.pop("features")[inverse]
+        enc["encoded"], enc["window_encoded"] = encoded, inverse
+        return feats, enc
+
+
+def _is_all(encoded: Tensor, n: int) -> bool:
+    """`encoded` (sorted, unique) is 0..n-1: every frame, in order."""
+    return len(encoded) == n and (n == 0 or int(encoded[-1]) == n - 1)
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:

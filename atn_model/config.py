@@ -135,6 +135,11 @@ class TrainConfig:
     prev_steering: PrevSteering = "model"
     kinematics_dropout: float = 0.05
     samples_per_epoch: int | None = None
+    # Windows per run: a batch is batch_size / run_length runs of consecutive windows of one
+    # segment, so the frames windows share are read, flowed and encoded once (w = 3, batch 16:
+    # 20 frames instead of 48). 1: every window on its own (runs written before this option).
+    # Models of one-frame windows (PilotNet) share no frames and always take single windows.
+    run_length: int = 8
     val_fraction: float = 0.1
     val_max_windows: int = 256  # evenly spaced subset of the hold-out scored each epoch
     augment: bool = True
@@ -158,6 +163,8 @@ class TrainConfig:
         _choice("prev-steering", self.prev_steering, ("model", "teacher"))
         if self.epochs < 0 or self.batch_size < 1:
             raise ValueError("epochs must be >= 0 and batch size >= 1")
+        if self.run_length < 1:
+            raise ValueError("run length must be >= 1 (1: windows on their own)")
         if self.side_cameras_deg is not None and not self.side_cameras_deg >= 0:
             raise ValueError("side-cameras must be >= 0 degrees (0 disables)")
         if self.side_offset_m is not None and not self.side_offset_m > 0:

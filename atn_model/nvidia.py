@@ -97,7 +97,12 @@ class PilotNet(nn.Module):
         return self.head(features).squeeze(-1) * self.cfg.steer_scale_deg
 
     def forward(self, batch: dict[str, Tensor], rollout: bool = False) -> dict[str, Tensor]:
+        """A window batch (frames (B, T, ...)) or a run batch (frames (F, ...), each window's
+        places among them in `window_frames` (B, T)) to angles (B, T)."""
         frames = batch["frames"]
+        if "window_frames" in batch:
+            feats = self.encode(frames)["features"][batch["window_frames"]]
+            return {"steering": self.decode(feats)}
         b, t = frames.shape[:2]
         feats = self.encode(frames.flatten(0, 1))["features"].view(b, t, -1)
         return {"steering": self.decode(feats)}

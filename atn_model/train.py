@@ -22,13 +22,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.data import BatchSampler, DataLoader
 
-from atn_data import __version__
+from atn_data import __version__, runs
 from atn_data.augment import TrainAugment
 from atn_data.curate.manifest import read_manifest
 from atn_data.errors import BadInputError, EmptyRecordingError
 from atn_data.windows import WindowDataset, known_side_offset_m
 from atn_model import checkpoint as ckpt
-from atn_model import preprocess, reproducibility
+from atn_model import cpu_memory, preprocess, reproducibility
 from atn_model.atn import build_model
 from atn_model.backbones import count_params
 from atn_model.config import (
@@ -210,6 +210,34 @@ def epoch_indices(
     return idx[d.rank * per_rank : (d.rank + 1) * per_rank].tolist()
 
 
+def shares_frames(mcfg: ModelConfig, tcfg: TrainConfig) -> bool:
+    """Whether batches are runs of consecutive windows (`WindowDataset.run_batch`), the frames
+    they share read and encoded once: `run_length` > 1 and windows of more than one frame."""
+    return tcfg.run_length > 1 and mcfg.data_window > 1
+
+
+def epoch_batches(
+    ds: WindowDataset, allowed: np.ndarray, epoch: int, tcfg: TrainConfig, d: Dist
+) -> list[list[runs.Run]]:
+    """This rank's batches for one epoch, as runs of consecutive windows: every window the
+    paper's upsampling draws (`epoch_indices`, inside `allowed`) as often as drawn, cut into
+    runs of at most `run_length` (`runs.cover`), the runs shuffled, `samples_per_epoch`
+    windows of them packed into batches of `batch_size` (a short last batch dropped), dealt to
+    the ranks in turn, the same number each."""
+    keep = np.zeros(len(ds), bool)
+    keep[allowed] = True
+    idx = ds.epoch_indices(epoch)
+    counts = np.bincount(idx[keep[idx]], minlength=len(ds))
+    rng = np.random.default_rng([tcfg.seed, epoch, 4])
+    cut = runs.cover(counts, ds.continues(), tcfg.run_length, rng)
+    cut = [cut[k] for k in rng.permutation(len(cut)).tolist()]
+    batches = runs.pack(cut, tcfg.batch_size, tcfg.samples_per_epoch)
+    if len(batches) > 1 and sum(c for _, c in batches[-1]) < tcfg.batch_size:
+        batches.pop()
+    per_rank = len(batches) // d.world
+    return batches[d.rank : per_rank * d.world : d.world]
+
+
 def _flow_note(mcfg: ModelConfig) -> str:
     """What the log line says of the flow input ('' when the model takes none)."""
     if mcfg.model != "atn" or mcfg.flow == "none":
@@ -280,15 +308,31 @@ def losses(
     steer = (((out["steering"] - human) / tcfg.steer_norm_deg) ** 2).mean()
     zero = steer.new_zeros(())
     seg, flow = zero, zero
+    # Auxiliary outputs are per window frame (B * w), or per encoded frame of a run batch, each
+    # counted once for every window frame it is (`window_encoded`): the same loss either way.
+    shared = "window_encoded" in out
     if "seg_logits" in out and "labels" in batch:
         logits = out["seg_logits"]
-        target = preprocess.labels(batch["labels"][:, -w:].flatten(0, 1), mcfg, logits.shape[-2:])
+        if shared:
+            labels, frame_mask = batch["labels"][out["encoded"]], batch["labels_mask"]
+        else:
+            labels = batch["labels"][:, -w:].flatten(0, 1)
+        target = preprocess.labels(labels, mcfg, logits.shape[-2:])
         per_frame = F.cross_entropy(logits, target, reduction="none").mean(dim=(1, 2))
-        mask = batch["labels_mask"][:, -w:].flatten()
+        if shared:
+            per_frame = per_frame[out["window_encoded"]].flatten()
+            mask = frame_mask[out["encoded"]][out["window_encoded"]].flatten()
+        else:
+            mask = batch["labels_mask"][:, -w:].flatten()
         seg = (per_frame * mask).sum() / mask.sum().clamp(min=1.0)
     if "flow" in out and "flow" in batch and tcfg.flow_weight > 0:
-        target = preprocess.flow(batch["flow"][:, -w:].flatten(0, 1), mcfg)
-        flow = (out["flow"] - target).norm(dim=1).mean()
+        if shared:
+            target = preprocess.flow(batch["flow"][out["encoded"]], mcfg)
+            per_frame = (out["flow"] - target).norm(dim=1).mean(dim=(1, 2))
+            flow = per_frame[out["window_encoded"]].mean()
+        else:
+            target = preprocess.flow(batch["flow"][:, -w:].flatten(0, 1), mcfg)
+            flow = (out["flow"] - target).norm(dim=1).mean()
     total = steer + tcfg.seg_weight * seg + tcfg.flow_weight * flow
     return {"loss": total, "steer": steer, "seg": seg, "flow": flow}
 
@@ -387,6 +431,36 @@ def batch_loader(
     return DataLoader(ds, batch_size=None, sampler=sampler, num_workers=workers)
 
 
+class RunBatches:
+    """The window reader keyed by batches of runs (`WindowDataset.run_batch`), for a DataLoader
+    with `batch_size=None` whose sampler yields those batches."""
+
+    def __init__(self, ds: WindowDataset) -> None:
+        self.ds = ds
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, batch: list[runs.Run]) -> dict[str, np.ndarray]:
+        return self.ds.run_batch(batch)
+
+
+def run_loader(ds: WindowDataset, batches: list[list[runs.Run]], workers: int) -> DataLoader:
+    """Run batches from the window reader, in the order given."""
+    return DataLoader(RunBatches(ds), batch_size=None, sampler=batches, num_workers=workers)
+
+
+def _val_loader(
+    ds: WindowDataset, indices: list[int], mcfg: ModelConfig, tcfg: TrainConfig
+) -> DataLoader:
+    """Held-out windows in order; consecutive ones as runs when training shares frames (the
+    sums `_validate` makes do not depend on how windows are batched)."""
+    if shares_frames(mcfg, tcfg):
+        cut = runs.in_order(np.asarray(indices, np.int64), ds.continues(), tcfg.run_length)
+        return run_loader(ds, runs.pack(cut, tcfg.batch_size), tcfg.workers)
+    return DataLoader(ds, batch_size=tcfg.batch_size, sampler=indices, num_workers=tcfg.workers)
+
+
 def _validate(
     model: nn.Module,
     ds: WindowDataset,
@@ -400,10 +474,7 @@ def _validate(
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]  # loss * n, steer * n, squared error deg, n
     with torch.no_grad():
-        loader = DataLoader(
-            ds, batch_size=tcfg.batch_size, sampler=indices, num_workers=tcfg.workers
-        )
-        for batch in loader:
+        for batch in _val_loader(ds, indices, mcfg, tcfg):
             batch = to_device(batch, device)
             out = ckpt.unwrap(model)(batch, rollout=True)
             parts = losses(out, batch, mcfg, tcfg)
@@ -530,11 +601,13 @@ def train(
         stored = ckpt.read_run_config(run)
         epochs = tcfg.epochs
         mcfg = model_config_of_run(stored["model"])
-        # A run from before side cameras trained without them: it goes on without them.
-        tcfg = from_dict(TrainConfig, {"side_cameras_deg": 0.0, **stored["train"]})
+        # A run from before side cameras trained without them: it goes on without them; one
+        # from before runs of windows, on single windows.
+        tcfg = from_dict(TrainConfig, {"side_cameras_deg": 0.0, "run_length": 1, **stored["train"]})
         tcfg.epochs = epochs
     torch.manual_seed(tcfg.seed)
     np.random.seed(tcfg.seed)
+    cpu_memory.keep_freed_memory()
 
     sides = side_cameras(shards, tcfg)
     tcfg.side_cameras_deg, tcfg.side_offset_m = sides.deg, sides.offset_m
@@ -567,6 +640,7 @@ def train(
         start = load_last(run, model, opt, sched)
         history = ckpt.read_json(run / ckpt.METRICS).get("epochs", [])[:start]
         stored["train"]["epochs"] = tcfg.epochs
+        stored["train"]["run_length"] = tcfg.run_length  # 1 for runs from before the option
         config = stored
     else:
         config = _run_config(mcfg, tcfg, shards, train_ds, sides, extra)
@@ -597,13 +671,21 @@ def train(
         for epoch in range(start, tcfg.epochs):
             t0 = time.perf_counter()
             train_ds.set_epoch(epoch)
-            indices = epoch_indices(train_ds, train_idx, epoch, tcfg, d)
-            if not indices:
+            if shares_frames(mcfg, tcfg):
+                layout = epoch_batches(train_ds, train_idx, epoch, tcfg, d)
+                n_windows = sum(c for b in layout for _, c in b)
+                loader = run_loader(train_ds, layout, tcfg.workers)
+            else:
+                indices = epoch_indices(train_ds, train_idx, epoch, tcfg, d)
+                n_windows = len(indices)
+                loader = batch_loader(
+                    train_ds, indices, tcfg.batch_size, tcfg.workers, drop_last=True
+                )
+            if not n_windows:
                 raise EmptyRecordingError(shards, "no training windows left after the hold-out")
             gen = torch.Generator().manual_seed(tcfg.seed * 1_000_003 + epoch)
             sums = np.zeros(4)
             n_batches = 0
-            loader = batch_loader(train_ds, indices, tcfg.batch_size, tcfg.workers, drop_last=True)
             batches = (
                 track(loader, f"epoch {epoch + 1}/{tcfg.epochs}", len(loader)) if d.main else loader
             )
@@ -630,7 +712,7 @@ def train(
                 "train_steer_loss": sums[1] / n,
                 "train_seg_loss": sums[2] / n,
                 "train_flow_loss": sums[3] / n,
-                "samples": len(indices) * d.world,
+                "samples": n_windows * d.world,
                 "batches": n_batches,
             }
             if len(val_idx):

@@ -14,7 +14,7 @@ import pytest
 
 from atn_data.augment import TrainAugment, brightness, crop, hflip
 from atn_data.curate import CurateConfig, curate
-from atn_data.windows import KINEMATICS_INPUTS, WindowDataset
+from atn_data.windows import CAMERAS, FRAME_KEYS, KINEMATICS_INPUTS, SIDE_SIGN, WindowDataset
 from tests.fixtures.recordings import (
     H,
     Phase,
@@ -255,6 +255,54 @@ def test_batch_equals_stacked_windows(udacity):
     assert np.array_equal(again["frames"], batch["frames"])
     aug = WindowDataset(udacity[0], "train", window=3, augment=TrainAugment(crop_rows=(60, 25)))
     assert aug.batch(idx)["frames"].shape == (3, 3, H - 85, W, 3)
+
+
+# -- runs of consecutive windows --------------------------------------------------------------
+
+
+def test_run_batch_reads_each_shared_frame_once(udacity):
+    ds = WindowDataset(udacity[0], "train", window=3, flow=True, labels=True)
+    cont = ds.continues()
+    assert not cont[57] and cont[:57].all() and cont[58:].all()  # the gap after 60 frames
+    layout = [(0, 5), (50, 8), (60, 1)]
+    batch = ds.run_batch(layout)
+    idx = [first + j for first, count in layout for j in range(count)]
+    assert batch["frames"].shape[0] == (5 + 2) + (8 + 2) + (1 + 2)
+    assert batch["labels_mask"].shape == (20,) and batch["window_frames"].shape == (14, 3)
+    stacked = ds.batch(idx)
+    assert set(batch) == set(stacked) | {"window_frames"}
+    for key, value in stacked.items():
+        got = batch[key][batch["window_frames"]] if key in FRAME_KEYS else batch[key]
+        assert np.array_equal(got, value), key
+    with pytest.raises(ValueError, match="not one run"):
+        ds.run_batch([(55, 5)])  # crosses the gap
+    with pytest.raises(IndexError):
+        ds.run_rows(len(ds) - 2, 3)
+
+
+def test_a_run_takes_one_camera_and_one_augmentation(udacity):
+    aug = TrainAugment(flip_p=0.5, brightness_range=(0.5, 1.5))
+    kw = {"window": 3, "seed": seed(1), "side_cameras_deg": 2.0}
+    ds = WindowDataset(udacity[0], "train", augment=aug, **kw)
+    plain = WindowDataset(udacity[0], "train", **kw)
+    front = WindowDataset(udacity[0], "train", window=3).run(10, 6)
+    seen = set()
+    for epoch in range(6):
+        ds.set_epoch(epoch)
+        plain.set_epoch(epoch)
+        for first in (0, 10, 60):  # a run of one window is that window
+            one, single = ds.run(first, 1), ds[first]
+            assert all(np.array_equal(one[k], single[k]) for k in single)
+        run = ds.run(10, 6)
+        assert run["frames"].shape == (8, H, W, 3)
+        assert np.array_equal(run["frames"], ds.run(10, 6)["frames"])  # deterministic
+        camera = CAMERAS[plain.run_camera(10, 6)]
+        shift = plain.run(10, 6)["steering"] - front["steering"]
+        assert np.allclose(shift, SIDE_SIGN.get(camera, 0.0) * 2.0)  # one camera, every frame
+        sign = np.sign(run["steering"] * plain.run(10, 6)["steering"])
+        assert len(set(sign[sign != 0].tolist())) == 1  # flipped all together or not at all
+        seen.add((camera, int(sign[sign != 0][0])))
+    assert len({c for c, _ in seen}) > 1 and len({f for _, f in seen}) == 2
 
 
 @pytest.mark.parametrize(("fmt", "size"), [("png", (H, W)), ("jpeg", (2 * H, 2 * W))])
