@@ -55,6 +55,14 @@ def train_cmd(
     ] = False,
     window: Annotated[int, typer.Option("--window", help="LSTM window w (frames).")] = 3,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
+    run_length: Annotated[
+        int,
+        typer.Option(
+            "--run-length",
+            help="Consecutive windows per run: a batch is batch-size / run-length runs, the "
+            "frames windows share read and encoded once; 1: every window on its own.",
+        ),
+    ] = TrainConfig.run_length,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
     seg_weight: Annotated[
         float, typer.Option("--seg-weight", help="Weight of segmentation cross-entropy.")
@@ -135,6 +143,7 @@ def train_cmd(
         tcfg = TrainConfig(
             epochs=epochs,
             batch_size=batch_size,
+            run_length=run_length,
             lr=lr,
             seg_weight=seg_weight,
             flow_weight=flow_weight,
