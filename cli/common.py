@@ -76,7 +76,12 @@ def report_error(exc: AtnDataError) -> None:
     """One line naming the file and the problem, on stderr (with the traceback under --debug)."""
     if State.debug:
         traceback.print_exception(exc, file=sys.stderr)
-    err_console.print(f"[red]error:[/red] {exc}", markup=True, highlight=False, soft_wrap=True)
+    error_line(str(exc))
+
+
+def error_line(message: str) -> None:
+    """`error: message` on stderr as one line, however narrow the terminal (logs grep it)."""
+    err_console.print(f"[red]error:[/red] {message}", markup=True, highlight=False, soft_wrap=True)
 
 
 def warn(message: str) -> None:

@@ -13,7 +13,7 @@ import typer
 from rich.logging import RichHandler
 
 from atn_data.errors import BadInputError
-from cli.common import err_console
+from cli.common import err_console, error_line
 
 EXIT_CANNOT_LISTEN = 1
 
@@ -102,7 +102,7 @@ def drive(
         with _log_to_terminal():
             server.serve()
     except OSError as exc:
-        err_console.print(f"[red]error:[/red] cannot listen on {host}:{port}: {exc.strerror}")
+        error_line(f"cannot listen on {host}:{port}: {exc.strerror}")
         raise typer.Exit(EXIT_CANNOT_LISTEN) from None
     for rec in recorders:
         if rec.path is not None:

@@ -9,7 +9,7 @@ from urllib.parse import urlsplit
 
 import typer
 
-from cli.common import console, err_console, progress
+from cli.common import console, error_line, progress
 
 # The simulator sends telemetry as fast as answers come; the built-in one steps its world by
 # this much per telemetry frame, the Udacity recordings' ~15 Hz.
@@ -58,7 +58,7 @@ def _connect(
         try:
             report = client.run(frames, done, until)
         except OSError as exc:
-            err_console.print(f"[red]error:[/red] cannot connect to {url}: {exc}")
+            error_line(f"cannot connect to {url}: {exc}")
             raise typer.Exit(EXIT_NO_SERVER) from None
     km_done = sim.distance_m / 1000
     per10 = sim.failures / km_done * 10 if km_done > 0 else float("nan")

@@ -157,3 +157,4 @@ def test_simulate_refuses_bad_settings_in_one_line(run_cli, nvidia_run, bad):
 def test_simulate_connect_reports_no_server(run_cli):
     res = run_cli("--quiet", "simulate", "--connect", f"127.0.0.1:{free_port()}", "--frames", "3")
     assert res.code == 1 and "cannot connect" in res.err
+    assert len(res.err.strip().splitlines()) == 1  # one line, even at 80 columns
