@@ -83,6 +83,48 @@ def pack(runs: list[Run], batch_size: int, limit: int | None = None) -> list[lis
     return batches
 
 
+def fit(
+    runs: list[Run], batch_size: int, rng: np.random.Generator, limit: int | None = None
+) -> list[list[Run]]:
+    """Batches of `batch_size` windows from whole runs where they fit: first `limit` windows of
+    `runs` in order (the last run cut), each run into the first batch under way with room for
+    it, a run longer than a batch cut into batch-sized pieces first; what is left in batches
+    that did not fill is packed in order (`pack`, cutting runs), the last batch maybe short;
+    the batches in an order drawn by `rng`. Fewer cut runs than `pack`, so fewer frames."""
+    if batch_size < 1:
+        raise ValueError("batch size must be at least 1")
+    left = limit if limit is not None else sum(c for _, c in runs)
+    pieces: list[Run] = []
+    for first, count in runs:
+        count = min(count, left)
+        left -= count
+        pieces += [(first + a, min(batch_size, count - a)) for a in range(0, count, batch_size)]
+        if left == 0:
+            break
+    full: list[list[Run]] = []
+    open_: list[tuple[int, list[Run]]] = []  # (room, runs) of batches under way, oldest first
+    leftovers: list[Run] = []
+    for first, count in pieces:
+        k = next((j for j, (room, _) in enumerate(open_) if room >= count), None)
+        if k is None:
+            open_.append((batch_size, []))
+            k = len(open_) - 1
+        room, batch = open_[k]
+        batch.append((first, count))
+        if room == count:
+            full.append(batch)
+            del open_[k]
+        else:
+            open_[k] = (room - count, batch)
+        if len(open_) > 64:  # keep the search short: the oldest goes to the leftovers
+            leftovers += open_.pop(0)[1]
+    rest = pack(leftovers + [r for _, batch in open_ for r in batch], batch_size)
+    tail = rest.pop() if rest and sum(c for _, c in rest[-1]) < batch_size else None
+    batches = full + rest
+    batches = [batches[k] for k in rng.permutation(len(batches)).tolist()]
+    return batches + ([tail] if tail else [])
+
+
 def windows_of(batch: list[Run]) -> list[int]:
     """The windows of a batch of runs, in order."""
     return [first + j for first, count in batch for j in range(count)]

@@ -10,6 +10,7 @@ The work is split in two so that evaluation and the closed-loop policy can reuse
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 import schemas
@@ -66,7 +67,7 @@ class ATN(nn.Module):
         size = img.shape[-2:]
         parts, out = [self._knocked("image", img)], {}
         if self.segnet is not None:
-            logits = self.segnet(preprocess.rescale(img, cfg.seg_scale))
+            logits = self.segnet(_nhwc(preprocess.rescale(img, cfg.seg_scale)))
             out["seg_logits"] = logits
             probs = preprocess.resize(torch.softmax(logits, dim=1), size)
             parts.append(self._knocked("segmentation", probs))
@@ -82,7 +83,7 @@ class ATN(nn.Module):
                 raise ValueError("this model takes DIS flow: the window reader needs flow=True")
             parts.append(self._knocked("flow", self._stable(preprocess.flow(flow_px, cfg))))
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
-        out["features"] = self.backbone(x)
+        out["features"] = self.backbone(_nhwc(x))
         return out
 
     def _stable(self, flow: Tensor) -> Tensor:
@@ -138,7 +139,7 @@ class ATN(nn.Module):
             k = self._kin(kin[:, t : t + 1], kin_mask[:, t : t + 1], prev[:, None], pmask[:, None])
             x = torch.cat([features[:, t : t + 1], k], dim=-1)
             if self.lstm is not None:
-                h, state = self.lstm(x, state)
+                h, state = _lstm_step(self.lstm, x, state)
             else:
                 h = x
             y = self._angle(h)[:, 0]
@@ -210,6 +211,32 @@ class ATN(nn.Module):
         feats = enc.pop("features")[inverse]
         enc["encoded"], enc["window_encoded"] = encoded, inverse
         return feats, enc
+
+
+def _lstm_step(
+    lstm: nn.LSTM, x: Tensor, state: tuple[Tensor, Tensor] | None
+) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+    """One time step (B, 1, I) of a one-layer `lstm`, written out with its own weights (gates
+    i, f, g, o as torch orders them): what `lstm(x, state)` gives, without the per-call cost of
+    the CPU's fused RNN kernel, which dominates at one step of a small batch."""
+    x = x[:, 0]
+    if state is None:
+        h = c = x.new_zeros(x.shape[0], lstm.hidden_size)
+    else:
+        h, c = state[0][0], state[1][0]
+    gates = F.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0) + F.linear(
+        h, lstm.weight_hh_l0, lstm.bias_hh_l0
+    )
+    i, f, g, o = gates.chunk(4, dim=1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    h = torch.sigmoid(o) * torch.tanh(c)
+    return h[:, None], (h[None], c[None])
+
+
+def _nhwc(x: Tensor) -> Tensor:
+    """`x` stored channels-last: the same values, on which the CPU's convolutions of SegNet and
+    the backbone (and their gradients) run about a fifth faster than on NCHW."""
+    return x.contiguous(memory_format=torch.channels_last)
 
 
 def _is_all(encoded: Tensor, n: int) -> bool:

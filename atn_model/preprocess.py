@@ -23,8 +23,9 @@ def _crop(x: Tensor, cfg: ModelConfig) -> Tensor:
 
 def images(frames: Tensor, cfg: ModelConfig, imagenet: bool = False) -> Tensor:
     """uint8 (N, H, W, 3) RGB to float (N, 3, h, w), [-1, 1] or ImageNet-normalised."""
-    x = frames.permute(0, 3, 1, 2).float().div_(255.0)
-    x = _crop(x, cfg)
+    height = frames.shape[1]
+    x = frames[:, cfg.crop_top : height - cfg.crop_bottom]  # crop before converting: less to do
+    x = x.permute(0, 3, 1, 2).float().div_(255.0)
     x = F.interpolate(x, size=(cfg.input_height, cfg.input_width), mode="bilinear", antialias=True)
     if imagenet:
         mean = x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)

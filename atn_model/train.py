@@ -222,8 +222,8 @@ def epoch_batches(
     """This rank's batches for one epoch, as runs of consecutive windows: every window the
     paper's upsampling draws (`epoch_indices`, inside `allowed`) as often as drawn, cut into
     runs of at most `run_length` (`runs.cover`), the runs shuffled, `samples_per_epoch`
-    windows of them packed into batches of `batch_size` (a short last batch dropped), dealt to
-    the ranks in turn, the same number each."""
+    windows of them fitted into batches of `batch_size` (`runs.fit`; a short last batch
+    dropped), dealt to the ranks in turn, the same number each."""
     keep = np.zeros(len(ds), bool)
     keep[allowed] = True
     idx = ds.epoch_indices(epoch)
@@ -231,7 +231,7 @@ def epoch_batches(
     rng = np.random.default_rng([tcfg.seed, epoch, 4])
     cut = runs.cover(counts, ds.continues(), tcfg.run_length, rng)
     cut = [cut[k] for k in rng.permutation(len(cut)).tolist()]
-    batches = runs.pack(cut, tcfg.batch_size, tcfg.samples_per_epoch)
+    batches = runs.fit(cut, tcfg.batch_size, rng, tcfg.samples_per_epoch)
     if len(batches) > 1 and sum(c for _, c in batches[-1]) < tcfg.batch_size:
         batches.pop()
     per_rank = len(batches) // d.world
@@ -450,6 +450,45 @@ def run_loader(ds: WindowDataset, batches: list[list[runs.Run]], workers: int) -
     return DataLoader(RunBatches(ds), batch_size=None, sampler=batches, num_workers=workers)
 
 
+def epoch_loader(
+    ds: WindowDataset,
+    allowed: np.ndarray,
+    epoch: int,
+    mcfg: ModelConfig,
+    tcfg: TrainConfig,
+    d: Dist,
+) -> tuple[DataLoader, int]:
+    """This rank's training batches of one epoch as training reads them (runs of windows when
+    `shares_frames`, else single windows), and how many windows they hold."""
+    if shares_frames(mcfg, tcfg):
+        layout = epoch_batches(ds, allowed, epoch, tcfg, d)
+        return run_loader(ds, layout, tcfg.workers), sum(c for b in layout for _, c in b)
+    indices = epoch_indices(ds, allowed, epoch, tcfg, d)
+    loader = batch_loader(ds, indices, tcfg.batch_size, tcfg.workers, drop_last=True)
+    return loader, len(indices)
+
+
+def train_step(
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    batch: dict[str, Tensor],
+    mcfg: ModelConfig,
+    tcfg: TrainConfig,
+    gen: torch.Generator,
+    device: torch.device,
+) -> dict[str, Tensor]:
+    """One optimiser step on a loaded batch: kinematics dropout, forward (the previous steering
+    the model's own within the window unless teacher forcing), losses, backward, Adam."""
+    batch = to_device(batch, device)
+    drop_kinematics(batch, tcfg.kinematics_dropout, gen)
+    out = model(batch, rollout=tcfg.prev_steering == "model")
+    parts = losses(out, batch, mcfg, tcfg)
+    opt.zero_grad(set_to_none=True)
+    parts["loss"].backward()
+    opt.step()
+    return parts
+
+
 def _val_loader(
     ds: WindowDataset, indices: list[int], mcfg: ModelConfig, tcfg: TrainConfig
 ) -> DataLoader:
@@ -665,22 +704,12 @@ def train(
         np.linspace(0, len(rrd_idx) - 1, min(tcfg.rrd_frames, len(rrd_idx))).astype(int)
     ]
 
-    rollout = tcfg.prev_steering == "model"
     step = sum(int(r.get("batches", 0)) for r in history)
     try:
         for epoch in range(start, tcfg.epochs):
             t0 = time.perf_counter()
             train_ds.set_epoch(epoch)
-            if shares_frames(mcfg, tcfg):
-                layout = epoch_batches(train_ds, train_idx, epoch, tcfg, d)
-                n_windows = sum(c for b in layout for _, c in b)
-                loader = run_loader(train_ds, layout, tcfg.workers)
-            else:
-                indices = epoch_indices(train_ds, train_idx, epoch, tcfg, d)
-                n_windows = len(indices)
-                loader = batch_loader(
-                    train_ds, indices, tcfg.batch_size, tcfg.workers, drop_last=True
-                )
+            loader, n_windows = epoch_loader(train_ds, train_idx, epoch, mcfg, tcfg, d)
             if not n_windows:
                 raise EmptyRecordingError(shards, "no training windows left after the hold-out")
             gen = torch.Generator().manual_seed(tcfg.seed * 1_000_003 + epoch)
@@ -690,13 +719,7 @@ def train(
                 track(loader, f"epoch {epoch + 1}/{tcfg.epochs}", len(loader)) if d.main else loader
             )
             for batch in batches:
-                batch = to_device(batch, device)
-                drop_kinematics(batch, tcfg.kinematics_dropout, gen)
-                out = model(batch, rollout=rollout)
-                parts = losses(out, batch, mcfg, tcfg)
-                opt.zero_grad(set_to_none=True)
-                parts["loss"].backward()
-                opt.step()
+                parts = train_step(model, opt, batch, mcfg, tcfg, gen, device)
                 vals = [float(parts[k].detach()) for k in ("loss", "steer", "seg", "flow")]
                 sums += vals
                 n_batches += 1

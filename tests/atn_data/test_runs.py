@@ -69,3 +69,21 @@ def test_pack_fills_batches_in_order_and_splits_runs():
     assert runs.windows_of([r for b in limited for r in b]) == [0, 1, 2, 3, 4, 10]
     with pytest.raises(ValueError, match="batch size"):
         runs.pack(cut, 0)
+
+
+def test_fit_keeps_runs_whole_where_they_fit():
+    rng = np.random.default_rng(3)
+    lengths = rng.choice([1, 2, 3, 8, 8, 8, 8, 8], size=120)
+    firsts = np.cumsum(np.r_[0, lengths[:-1] + 5])
+    cut = [(int(f), int(c)) for f, c in zip(firsts, lengths, strict=True)]
+    batches = runs.fit(cut, 16, np.random.default_rng(0))
+    sizes = [sum(c for _, c in b) for b in batches]
+    assert all(s == 16 for s in sizes[:-1]) and 0 < sizes[-1] <= 16
+    assert sorted(runs.windows_of([r for b in batches for r in b])) == sorted(runs.windows_of(cut))
+    pieces = sum(len(b) for b in batches)
+    assert pieces < sum(len(b) for b in runs.pack(cut, 16))  # fewer runs cut at batch ends
+    assert pieces <= len(cut) + len(batches) // 4
+    assert batches == runs.fit(cut, 16, np.random.default_rng(0))
+    limited = runs.fit(cut, 16, np.random.default_rng(0), limit=40)
+    got = sorted(runs.windows_of([r for b in limited for r in b]))
+    assert got == sorted(runs.windows_of(cut)[:40])  # the first 40 windows of the runs given
