@@ -68,6 +68,7 @@ def _connect(
         f"({report.manual_received} manual), {report.pings_sent} pings / "
         f"{report.pongs_received} pongs",
         highlight=False,
+        soft_wrap=True,
     )
     if report.stalled:
         console.print(f"[yellow]stopped early:[/yellow] {report.stalled}")
@@ -102,7 +103,7 @@ def _closed_loop(
             kinematics=kinematics,
             on_step=lambda sim, _s: bar.update(task, completed=sim.distance_m),
         )
-    console.print(f"{run.name} on {track}: {result.summary()}", highlight=False)
+    console.print(f"{run.name} on {track}: {result.summary()}", highlight=False, soft_wrap=True)
 
 
 def simulate(
