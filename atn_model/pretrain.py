@@ -44,6 +44,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.utils.data import DataLoader, Dataset
 
 import schemas
 from atn_data import __version__
@@ -88,6 +89,13 @@ class PretrainConfig:
     heldout_per_kind: int = segset.DEFAULT_HELDOUT_PER_KIND
     set_seed: int = 0
     workers: int = 2  # render processes
+    # Batches decoded (JPEG, DIS flow, augmentation) in this many processes beside training.
+    loader_workers: int = 1
+    # torch's threads while pretraining (0: leave torch's choice). One: on a shared 2-core
+    # machine two OpenMP threads spin-wait against each other and every other process; at load
+    # 12 a step took 5x the CPU time and 6x the wall time of one thread. The loader process
+    # keeps the second core busy.
+    threads: int = 1
     seed: int = 0
     device: str = "auto"
 
@@ -100,6 +108,8 @@ class PretrainConfig:
             raise ValueError("region rows must be >= 1")
         if not 0.0 <= self.seg_dropout <= 1.0:
             raise ValueError("seg-dropout must be in [0, 1]")
+        if self.loader_workers < 0 or self.threads < 0:
+            raise ValueError("loader workers and threads must be >= 0")
         if self.frames < 1 or self.heldout_per_kind < 1:
             raise ValueError("frames and held-out frames per kind must be >= 1")
 
@@ -235,6 +245,31 @@ def load_batch(
     return out
 
 
+class BatchSource(Dataset):
+    """One epoch's batches for a DataLoader: item k is batch k, loaded and augmented with its
+    own seeded generator, so the batches are the same whatever the number of loader workers."""
+
+    def __init__(
+        self,
+        ds: segset.SegmentationSet,
+        batches: list[list[int]],
+        pcfg: PretrainConfig,
+        flow: DisFlow | None,
+        epoch: int,
+    ) -> None:
+        self.ds, self.batches, self.pcfg, self.flow, self.epoch = ds, batches, pcfg, flow, epoch
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+    def rng(self, k: int, stream: int = 0) -> np.random.Generator:
+        return np.random.default_rng([self.pcfg.seed, self.epoch, k, stream])
+
+    def __getitem__(self, k: int) -> dict[str, Tensor]:
+        rng = self.rng(k) if self.pcfg.augment else None
+        return load_batch(self.ds, self.batches[k], rng, self.pcfg, self.flow)
+
+
 # -- training ---------------------------------------------------------------------------------
 
 
@@ -312,6 +347,9 @@ def pretrain(
     render_cpu = _cpu_s() - cpu0
 
     torch.manual_seed(pcfg.seed)
+    threads = torch.get_num_threads()
+    if pcfg.threads:
+        torch.set_num_threads(pcfg.threads)
     device = resolve_device(pcfg.device)
     model = ATN(mcfg)
     map_shape = backbone_map_shape(model)
@@ -344,15 +382,16 @@ def pretrain(
             for a in range(0, len(order), pcfg.batch_size)
         ]
         sums = np.zeros(3)
-        for idx in track(batches, f"epoch {epoch + 1}/{pcfg.epochs}", len(batches)):
-            batch = load_batch(ds, idx, rng if pcfg.augment else None, pcfg, flow)
+        source = BatchSource(ds, batches, pcfg, flow, epoch)
+        loader = DataLoader(source, batch_size=None, num_workers=pcfg.loader_workers)
+        for k, batch in enumerate(track(loader, f"epoch {epoch + 1}/{pcfg.epochs}", len(batches))):
             batch = {key: v.to(device) for key, v in batch.items()}
-            knock = head is not None and rng.random() < pcfg.seg_dropout
+            knock = head is not None and source.rng(k, 1).random() < pcfg.seg_dropout
             parts = _step(model, head, batch, grid, map_shape, pcfg, knock)
             opt.zero_grad(set_to_none=True)
             parts["loss"].backward()
             opt.step()
-            sums += [float(parts[k].detach()) for k in ("loss", "seg", "region")]
+            sums += [float(parts[key].detach()) for key in ("loss", "seg", "region")]
         n = max(len(batches), 1)
         held = _heldout_losses(model, head, ds, grid, map_shape, pcfg, flow, device)
         record = {
@@ -414,6 +453,7 @@ def pretrain(
         run / ckpt.METRICS, {"epochs": history, "heldout": heldout, "shards": shards_scores}
     )
     ckpt.write_json(run / ckpt.CONFIG, config)
+    torch.set_num_threads(threads)
     return PretrainResult(run, history, heldout, shards_scores, timing, len(tensors))
 
 

@@ -85,6 +85,15 @@ def pretrain_cmd(
         ),
     ] = None,
     workers: Annotated[int, typer.Option("--workers", help="Render processes.")] = 2,
+    threads: Annotated[
+        int,
+        typer.Option(
+            "--threads",
+            help="torch threads (0: torch's choice). 1 by default: a batch loader process "
+            "keeps the second core busy, and two threads on a shared 2-core machine spin "
+            "against each other.",
+        ),
+    ] = 1,
     device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda.")] = "auto",
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a run already in --out.")
@@ -129,6 +138,7 @@ def pretrain_cmd(
             heldout_per_kind=heldout,
             set_seed=set_seed,
             workers=max(1, workers),
+            threads=threads,
             seed=seed,
             device=device,
         )
@@ -140,9 +150,10 @@ def pretrain_cmd(
     _print_scores(result.heldout, result.shards)
     t = result.timing
     console.print(
-        f"wrote {result.run}/model.safetensors ({result.init_tensors} tensors for --init-from) "
-        f"in {t['wall_s']:.0f} s wall, {t['cpu_s']:.0f} s CPU",
+        f"wrote {result.run}/model.safetensors: {result.init_tensors} tensors for "
+        f"--init-from; {t['wall_s']:.0f} s wall, {t['cpu_s']:.0f} s CPU",
         highlight=False,
+        soft_wrap=True,
     )
 
 

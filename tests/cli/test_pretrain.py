@@ -54,7 +54,7 @@ def test_small_run_then_refuses_to_overwrite(tmp_path, run_cli):
     run = tmp_path / "pre"
     r = run_cli("-q", "pretrain", "--out", run, *SMALL, "--no-flow", "--workers", "1")
     assert r.code == 0, r.err
-    assert "held-out suburb" in r.out and "mIoU" in r.out and "for --init-from" in r.out
+    assert "held-out suburb" in r.out and "mIoU" in r.out and "tensors for --init-from" in r.out
     assert (run / "model.safetensors").exists() and (run / "segmentation-set.zip").exists()
     before = (run / "model.safetensors").read_bytes()
     _one_error(run_cli("-q", "pretrain", "--out", run, *SMALL), str(run), "--overwrite")
