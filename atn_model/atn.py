@@ -42,6 +42,9 @@ class ATN(nn.Module):
         # Inputs of the CNN replaced by an uninformative value at evaluation, to measure how much
         # the model relies on each (`atn_model.evaluate.reliance`): image, segmentation, flow.
         self.knockout: frozenset[str] = frozenset()
+        # The segmentation's upsampling folded into the backbone's first convolution where it
+        # can be (`upsampled_conv`); False computes it as written (the tests compare the two).
+        self.fuse_upsampling = True
         self.register_buffer("kin_center", torch.tensor(cfg.kin_center), persistent=False)
         self.register_buffer("kin_scale", torch.tensor(cfg.kin_scale), persistent=False)
 
@@ -66,11 +69,15 @@ class ATN(nn.Module):
         img = preprocess.images(frames, cfg, self.imagenet)
         size = img.shape[-2:]
         parts, out = [self._knocked("image", img)], {}
+        seg_probs = None
         if self.segnet is not None:
             logits = self.segnet(_nhwc(preprocess.rescale(img, cfg.seg_scale)))
             out["seg_logits"] = logits
-            probs = preprocess.resize(torch.softmax(logits, dim=1), size)
-            parts.append(self._knocked("segmentation", probs))
+            probs = torch.softmax(logits, dim=1)
+            if self._fuses_upsampling(probs, size):
+                seg_probs = probs  # upsampled inside the backbone's first convolution
+            else:
+                parts.append(self._knocked("segmentation", preprocess.resize(probs, size)))
         if self.flownet is not None:
             prev = frames if prev_frames is None else prev_frames
             prev_img = preprocess.images(prev, cfg, self.imagenet)
@@ -82,9 +89,43 @@ class ATN(nn.Module):
             if flow_px is None:
                 raise ValueError("this model takes DIS flow: the window reader needs flow=True")
             parts.append(self._knocked("flow", self._stable(preprocess.flow(flow_px, cfg))))
+        if seg_probs is not None:
+            out["features"] = self._backbone_upsampling(parts, seg_probs)
+            return out
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
         out["features"] = self.backbone(_nhwc(x))
         return out
+
+    def _fuses_upsampling(self, probs: Tensor, size: torch.Size) -> bool:
+        """Whether the segmentation's 2x upsampling can go into the base backbone's first
+        convolution (`upsampled_conv`): the base backbone at full input size, maps of exactly
+        half that size, nothing knocked out."""
+        return (
+            self.fuse_upsampling
+            and self.cfg.backbone == "base"
+            and self.cfg.backbone_input_scale == 1.0
+            and not self.knockout
+            and _is_5x5_stride_2(self.backbone.net.blocks[0].conv)
+            and tuple(probs.shape[-2:]) == (size[0] // 2, size[1] // 2)
+            and size[0] % 2 == 0
+            and size[1] % 2 == 0
+        )
+
+    def _backbone_upsampling(self, parts: list[Tensor], probs: Tensor) -> Tensor:
+        """The backbone on cat(image, upsample(probs), flow) without making the upsampled
+        maps: the first convolution is linear in its input channels, so it is the convolution
+        of image and flow plus `upsampled_conv` of the half-size probabilities (the same
+        numbers to float rounding; no full-size maps, their gradient taken at half size)."""
+        net = self.backbone.net
+        first = net.blocks[0]
+        weight, c = first.conv.weight, probs.shape[1]
+        others = torch.cat([weight[:, :3], weight[:, 3 + c :]], dim=1)
+        y = F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.conv.bias, stride=2)
+        y = y + upsampled_conv(_nhwc(probs), weight[:, 3 : 3 + c], y.shape[-2:])
+        h = first.finish(y)
+        for block in net.blocks[1:]:
+            h = block(h)
+        return self.backbone.pool(h).flatten(1)
 
     def _stable(self, flow: Tensor) -> Tensor:
         return preprocess.stabilise(flow) if self.cfg.flow_stabilise else flow
@@ -211,6 +252,30 @@ class ATN(nn.Module):
         feats = enc.pop("features")[inverse]
         enc["encoded"], enc["window_encoded"] = encoded, inverse
         return feats, enc
+
+
+# 2x bilinear upsampling (align_corners=False, edges clamped) followed by a 5-tap stride-2
+# convolution equals, along each axis, a 4-tap stride-1 convolution of the input padded by one
+# edge sample: its tap d is sum_a UP[a + 3 - 2d] * w[a], i.e. UPSAMPLED_TAPS @ w.
+_UP = (0.25, 0.75, 0.75, 0.25)  # the upsampling's transposed-convolution kernel
+UPSAMPLED_TAPS = torch.tensor(
+    [[_UP[a + 3 - 2 * d] if 0 <= a + 3 - 2 * d <= 3 else 0.0 for a in range(5)] for d in range(4)]
+)
+
+
+def _is_5x5_stride_2(conv: nn.Conv2d) -> bool:
+    return conv.kernel_size == (5, 5) and conv.stride == (2, 2) and conv.padding == (0, 0)
+
+
+def upsampled_conv(probs: Tensor, weight: Tensor, out_size: torch.Size) -> Tensor:
+    """conv2d(upsample2x(probs), weight, stride=2) (bilinear, align_corners=False, weight
+    (O, C, 5, 5), no padding), computed at the size of `probs`: the upsampling and the
+    convolution are both linear, so they fold into one 4x4 convolution of the edge-padded maps
+    with taps UPSAMPLED_TAPS @ weight @ UPSAMPLED_TAPS.T."""
+    taps = UPSAMPLED_TAPS.to(weight)
+    folded = torch.einsum("da,ocab,eb->ocde", taps, weight, taps)
+    padded = F.pad(probs, (1, 1, 1, 1), mode="replicate")
+    return F.conv2d(padded, folded)[..., : out_size[0], : out_size[1]]
 
 
 def _lstm_step(

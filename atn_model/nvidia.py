@@ -25,7 +25,11 @@ class ConvBlock(nn.Module):
         self.drop = nn.Dropout2d(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.drop(torch.relu(self.bn(self.conv(x))))
+        return self.finish(self.conv(x))
+
+    def finish(self, y: Tensor) -> Tensor:
+        """What follows the convolution, on its output `y`."""
+        return self.drop(torch.relu(self.bn(y)))
 
 
 class NvidiaConvs(nn.Module):

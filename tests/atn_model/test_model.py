@@ -257,3 +257,32 @@ def test_the_previous_steering_input_can_be_hidden():
         moved_prev = net(dict(b, prev_steering=b["prev_steering"] + 20.0))["steering"]
         moved_kin = net(dict(b, kinematics=b["kinematics"] + 3.0))["steering"]
     assert torch.allclose(base, moved_prev) and not torch.allclose(base, moved_kin)
+
+
+@pytest.mark.parametrize("flow", ["dis", "learned", "none"])
+def test_segmentation_upsampling_folded_into_the_first_convolution_changes_nothing(flow):
+    """The base backbone takes the half-size segmentation maps straight into its first
+    convolution (`upsampled_conv`): angles, segmentation logits and every gradient are those
+    of upsampling the maps first, to float rounding; other backbones upsample as written."""
+    cfg = ModelConfig(flow=flow)
+    net = ATN(cfg).train()
+    b = batch(cfg, b=3, base=5)
+    got = []
+    for fused in (True, False):
+        net.fuse_upsampling = fused
+        torch.manual_seed(seed(1))  # the same dropout masks
+        out = net(b, rollout=True)
+        loss = out["steering"].square().mean() + out["seg_logits"].square().mean()
+        got.append([out["steering"], *torch.autograd.grad(loss, list(net.parameters()))])
+    scale = max(float(g.abs().max()) for g in got[1][1:])  # a bias before batch norm: grad ~0
+    torch.testing.assert_close(got[0][0], got[1][0], atol=1e-5, rtol=1e-5)
+    for a, want in zip(got[0][1:], got[1][1:], strict=True):
+        torch.testing.assert_close(a, want, atol=1e-5 * scale, rtol=1e-4)
+    counted = []
+    net.fuse_upsampling = True
+    hook = net.backbone.register_forward_hook(lambda *_: counted.append(1))
+    net(b)
+    hook.remove()
+    assert counted == []  # the fused path went round the backbone's own forward
+    resnet = ATN(ModelConfig(backbone="resnet")).eval()
+    assert not resnet._fuses_upsampling(torch.zeros(1, 10, 33, 100), torch.Size((66, 200)))

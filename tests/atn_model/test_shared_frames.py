@@ -82,7 +82,7 @@ def test_each_frame_of_a_run_batch_goes_through_the_network_once(shards):
     model = build_model(mcfg).train()
     seen = []
     model.segnet.register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
-    model.backbone.register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
+    model.backbone.net.blocks[1].register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
     batch = _tensors(ds.run_batch([(0, 8), (40, 8)]))
     out = model(batch, rollout=True)
     assert seen == [20, 20]  # 2 runs x (8 + 2) frames, not 16 windows x 3
