@@ -40,13 +40,14 @@ def brightness(sample: Sample, factor: float) -> Sample:
     """Scale HSV's V channel of every frame by `factor` (clipped); float HSV, so hue and
     saturation survive the round trip (8-bit HSV quantises hue to 2 degrees)."""
     frames = sample["frames"]
-    out = np.empty_like(frames)
-    for j, rgb in enumerate(frames):
-        hsv = cv2.cvtColor(rgb.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_RGB2HSV)
-        hsv[..., 2] = np.minimum(hsv[..., 2] * factor, 1.0)
-        back = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-        out[j] = np.clip(np.rint(back * 255.0), 0, 255).astype(np.uint8)
-    return {**sample, "frames": out}
+    # All frames stacked as the rows of one image: the conversions are per pixel and the rows
+    # keep their width, so this is each frame converted on its own, in two calls.
+    rows = frames.reshape(-1, *frames.shape[-2:])
+    hsv = cv2.cvtColor(rows.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_RGB2HSV)
+    hsv[..., 2] = np.minimum(hsv[..., 2] * factor, 1.0)
+    back = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    out = np.clip(np.rint(back * 255.0), 0, 255).astype(np.uint8)
+    return {**sample, "frames": out.reshape(frames.shape)}
 
 
 def crop(

@@ -216,6 +216,13 @@ def test_brightness_scales_value_channel(udacity):
     assert np.array_equal(dark["steering"], s["steering"])
     same = brightness(s, 1.0)
     assert np.abs(same["frames"].astype(int) - s["frames"]).max() <= 1  # HSV round trip
+    for j, rgb in enumerate(s["frames"]):  # the frames of a window at once, each as alone
+        one = brightness({"frames": rgb[None]}, 0.5)["frames"][0]
+        assert np.array_equal(dark["frames"][j], one)
+        hsv = cv2.cvtColor(rgb.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_RGB2HSV)
+        hsv[..., 2] = np.minimum(hsv[..., 2] * 0.5, 1.0)
+        back = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+        assert np.array_equal(one, np.clip(np.rint(back * 255.0), 0, 255).astype(np.uint8))
 
 
 def test_crop_removes_sky_and_hood(udacity):
