@@ -8,7 +8,8 @@ side by side, on the CPU, with the ratio of each model's p99 latency to the 50 m
            DIS flow, labels, flip and brightness) and its step (`train_step`: kinematics
            dropout, forward with the model's own previous steering, losses, backward, Adam),
            on shards curated from a built-in simulator drive; `load ms` and `step ms` are the
-           medians of the two parts, `frames` how many frames a batch sends through the CNN;
+           medians of the two parts (with --workers, `load ms` is the wait for a batch the
+           workers made meanwhile), `frames` how many frames a batch sends through the CNN;
   infer    the policy path a car runs per frame, batch 1: preprocessing, DIS flow against the
            previous frame (ATN), SegNet, backbone, LSTM window, head; frames rendered by the
            built-in simulator so DIS sees road-like motion.
@@ -18,6 +19,7 @@ shared machine falls on both alike (the load average is printed beside the figur
 model's peak RSS is measured in a process of its own.
 
     .venv/bin/python benchmarks/train_speed.py [--steps 8] [--frames 200] [--threads N]
+        [--workers N] [--run-length L]
 """
 
 from __future__ import annotations
@@ -161,6 +163,7 @@ def main() -> None:
         "--run-length", type=int, default=TrainConfig().run_length, help="TrainConfig's"
     )
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default torch's)")
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader workers (train's default)")
     ap.add_argument("--no-rss", action="store_true", help="skip the per-model RSS processes")
     ap.add_argument("--json", action="store_true", help="print one JSON document")
     args = ap.parse_args()
@@ -170,7 +173,9 @@ def main() -> None:
     cpu_memory.keep_freed_memory()  # as `atn-data train` does
     load_before = os.getloadavg()[0]
     drive = sim_drive(max(args.frames, 64))
-    tcfg = TrainConfig(device="cpu", batch_size=args.batch, run_length=args.run_length)
+    tcfg = TrainConfig(
+        device="cpu", batch_size=args.batch, run_length=args.run_length, workers=args.workers
+    )
     with tempfile.TemporaryDirectory(prefix="train-speed-") as tmp:
         shards = make_shards(Path(tmp), drive)
         trainers = {n: Trainer(c, shards, tcfg) for n, c in MODELS.items()}
@@ -214,6 +219,7 @@ def main() -> None:
         "threads": torch.get_num_threads(),
         "batch": args.batch,
         "run_length": args.run_length,
+        "workers": args.workers,
         "load_average_1min": list(load),
         "models": rows,
         "nvidia_over_atn_train_speed": ratio,
@@ -222,8 +228,9 @@ def main() -> None:
         print(json.dumps(result, indent=2))
         return
     print(
-        f"CPU, {torch.get_num_threads()} threads; train batch {args.batch} windows, "
-        f"run length {args.run_length}; load average {load[0]:.1f} before, {load[1]:.1f} after"
+        f"CPU, {torch.get_num_threads()} threads, {args.workers} loader workers; train batch "
+        f"{args.batch} windows, run length {args.run_length}; load average {load[0]:.1f} "
+        f"before, {load[1]:.1f} after"
     )
     head = f"{'model':7s} {'config':9s} {'params':>8s} {'train win/s':>11s} {'frames':>6s} "
     head += f"{'load ms':>7s} {'step ms':>7s} {'p50 ms':>7s} {'p99 ms':>7s} {'RSS MiB':>7s}"
