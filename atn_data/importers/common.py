@@ -26,6 +26,8 @@ ProgressFn = Callable[[int], None]
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
 # A driving log or sidecar: one row per frame, ~200 bytes a row; a week of 15 Hz rows.
 MAX_TABLE_BYTES = 2 * 1024 * 1024 * 1024
+# A hobby RC car's servo throw; the default of --donkey-max-angle-deg (stated in its help).
+DONKEY_MAX_ANGLE_DEG = 25.0
 
 
 @dataclass(frozen=True)
@@ -34,15 +36,31 @@ class ImportOptions:
 
     image_format: str = "jpeg"
     jpeg_quality: int = 95
+    # DonkeyCar's user/angle has no unit: +-1 is this many road-wheel degrees.
+    donkey_max_angle_deg: float = DONKEY_MAX_ANGLE_DEG
+    # comma2k19's 1164x874 frames: resized to the models' 320x160 unless kept.
+    keep_resolution: bool = False
 
     def __post_init__(self) -> None:
         if self.image_format not in ("jpeg", "png"):
             raise ValueError(f"image format must be jpeg or png, not {self.image_format!r}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg quality must be in 1..100")
+        if not 0 < self.donkey_max_angle_deg <= 90:
+            raise ValueError("donkey max angle must be in (0, 90] degrees")
 
-    def as_parameters(self) -> dict[str, object]:
-        return {"image_format": self.image_format, "jpeg_quality": self.jpeg_quality}
+    def as_parameters(self, fmt: str | None = None) -> dict[str, object]:
+        """The options that change the bytes of an output of format `fmt` (each format's own
+        options only, so adding one never makes another format's outputs stale)."""
+        params: dict[str, object] = {
+            "image_format": self.image_format,
+            "jpeg_quality": self.jpeg_quality,
+        }
+        if fmt == "donkey":
+            params["donkey_max_angle_deg"] = self.donkey_max_angle_deg
+        if fmt == "comma2k19":
+            params["keep_resolution"] = self.keep_resolution
+        return params
 
 
 @dataclass
@@ -135,7 +153,7 @@ def make_provenance(
     steer_ratio: float | None,
     extra: dict[str, object] | None = None,
 ) -> Provenance:
-    params = {"format": job.format, **options.as_parameters(), **(extra or {})}
+    params = {"format": job.format, **options.as_parameters(job.format), **(extra or {})}
     return Provenance(
         source_format=job.format,
         clip_id=job.clip_id,
@@ -160,7 +178,8 @@ def is_current(output: Path, source_files: list[dict[str, object]], options: Imp
         return False
     if prov is None or prov.tool_version != __version__:
         return False
-    same_params = all(prov.parameters.get(k) == v for k, v in options.as_parameters().items())
+    wanted = options.as_parameters(prov.source_format)
+    same_params = all(prov.parameters.get(k) == v for k, v in wanted.items())
     return same_params and prov.source_files == source_files
 
 

@@ -1,4 +1,5 @@
-"""`atn-data import`: Comma.ai and Udacity recordings to one MCAP per clip."""
+"""`atn-data import`: Comma.ai, Udacity and DonkeyCar recordings (or any folder tree of them)
+to one MCAP per clip."""
 
 from __future__ import annotations
 
@@ -13,7 +14,18 @@ from atn_data.safe_write import prepare_output_folder
 from cli.common import BAD_INPUT, NAME, NUMBER, console, progress, report_error, table, warn
 
 if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when importing
-    from atn_data.importers import ImportJob, ImportResult
+    from atn_data.importers import Discovery, ImportJob, ImportResult
+
+DONKEY_MAX_ANGLE_DEG = 25.0  # atn_data.importers.common.DONKEY_MAX_ANGLE_DEG (checked in tests)
+
+
+def _found(found: Discovery) -> None:
+    """What the sources held, per kind, and what tree walks skipped and why (one line each)."""
+    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(found.found().items()))
+    console.print(f"found: {kinds or 'nothing to import'}", highlight=False, soft_wrap=True)
+    for why, n in sorted(found.skipped.items()):
+        example = found.examples.get(why)
+        console.print(f"skipped {n} {why} (e.g. {example})", highlight=False, soft_wrap=True)
 
 
 def _summary(results: list[ImportResult], out: Path) -> None:
@@ -69,13 +81,16 @@ def import_(
     sources: Annotated[
         list[Path],
         typer.Argument(
-            help="Comma dataset roots (camera/ + log/), clip files, Udacity recording folders "
-            "(or folders of them), or driving_log.csv files."
+            help="Comma dataset roots (camera/ + log/), clip files, Udacity recording folders, "
+            "driving_log.csv files, DonkeyCar tubs, or any folder tree holding them."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the MCAP files.")],
     fmt: Annotated[
-        str, typer.Option("--format", help="auto | comma | udacity (auto detects each source).")
+        str,
+        typer.Option(
+            "--format", help="auto | comma | udacity | donkey (auto detects each source)."
+        ),
     ] = "auto",
     workers: Annotated[int, typer.Option("--workers", "-j", help="Clips imported at once.")] = 1,
     overwrite: Annotated[
@@ -85,11 +100,21 @@ def import_(
         str, typer.Option("--image-format", help="Encoding of Comma's raw frames: jpeg | png.")
     ] = "jpeg",
     jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", help="JPEG quality 1-100.")] = 95,
+    donkey_max_angle_deg: Annotated[
+        float,
+        typer.Option(
+            "--donkey-max-angle-deg",
+            help="Road-wheel degrees of DonkeyCar's user/angle +-1 (the angle has no unit; "
+            "default 25, a hobby car's servo throw).",
+        ),
+    ] = DONKEY_MAX_ANGLE_DEG,
 ) -> None:
     """Import driving recordings into one MCAP per clip, named after the clip.
 
-    Outputs that are already complete and current are skipped. Bad inputs are reported one line
-    each (exit code 2) and the others still import.
+    A folder that is no recording itself is walked: every recording of a known kind inside it
+    is imported, and what was skipped is said per reason. Outputs that are already complete and
+    current are skipped. Bad inputs are reported one line each (exit code 2) and the others
+    still import.
 
     Example: atn-data import comma_root/ udacity_runs/ --out recordings/ --workers 2
     """
@@ -98,12 +123,14 @@ def import_(
     if fmt not in FORMATS:
         raise typer.BadParameter(f"must be one of {', '.join(FORMATS)}", param_hint="--format")
     try:
-        options = ImportOptions(image_format, jpeg_quality)
+        options = ImportOptions(image_format, jpeg_quality, donkey_max_angle_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    jobs, errors = discover_all(sources, fmt)
+    found = discover_all(sources, fmt)
+    jobs, errors = found.jobs, found.errors
     for exc in errors:
         report_error(exc)
+    _found(found)
     created = not out.exists()
     try:
         prepare_output_folder(out)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from atn_data.errors import AtnDataError, BadInputError
+from atn_data.source_kinds import describe
 from cli.common import BAD_INPUT, NAME, NUMBER, console, report_error, table
 
 if TYPE_CHECKING:  # numpy and the mcap reader: only when reading recordings
@@ -49,9 +50,11 @@ def _show(info: RecordingInfo) -> None:
             console.print(f"gaps (> 2 periods) in {ch.topic}: {_gaps(info, ch)}", highlight=False)
     prov = info.provenance
     if prov:
+        console.print(f"source: {describe(prov['source_format'])}", highlight=False)
         console.print(
-            f"source: {prov['source_format']}  clip: {prov['clip_id']}  "
-            f"steer ratio: {prov['steer_ratio']}\ntool: atn-data {prov['tool_version']}"
+            f"clip: {prov['clip_id']}  steer ratio: {prov['steer_ratio']}  "
+            f"tool: atn-data {prov['tool_version']}",
+            highlight=False,
         )
         for f in prov["source_files"]:
             console.print(f"  {f.get('name')}  sha256 {f.get('sha256', '')[:16]}…", highlight=False)

@@ -1,0 +1,258 @@
+"""DonkeyCar tubs (datastore v2, DonkeyCar 4.x and 5.x) to MCAP.
+
+A tub is a folder (donkeycar/parts/tub_v2.py, datastore_v2.py) holding:
+
+- `manifest.json`: five JSON lines: the record keys (`inputs`), their `types`, user metadata,
+  manifest metadata (created_at, sessions) and the catalog metadata (`paths`, the catalogs in
+  order; `current_index`, the next record index; `max_len`, records per catalog;
+  `deleted_indexes`, records marked deleted by the tub UI or the car's "wipe" button).
+- `catalog_N.catalog`: one JSON record a line (`cam/image_array` naming a JPEG in `images/`,
+  `user/angle` in -1..1 with -1 full left, `user/throttle` in -1..1, `user/mode`,
+  `_timestamp_ms` wall clock, `_index`, `_session_id`), `catalog_N.catalog_manifest` beside it.
+
+Records are read one line at a time; a deleted record is never imported (DonkeyCar's own
+iterator counts records by position across catalogs, and so does this). The angle has no unit:
+`donkey_max_angle_deg` maps +-1 to road-wheel degrees. A zero-byte or corrupt image (a known
+crash of the DonkeyCar trainer) skips its record. Records not driven by the user (`user/mode`
+`local_angle` or `local`: the autopilot steered) keep their frame but carry no human steering.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from atn_data.errors import BadFieldError, EmptyRecordingError, MissingSignalError, UnsafePathError
+from atn_data.importers.common import (
+    MAX_TABLE_BYTES,
+    ImportJob,
+    ImportOptions,
+    ImportResult,
+    ProgressFn,
+    check_source,
+    jpeg_decodes,
+    make_provenance,
+    open_source,
+    read_source,
+    source_file_entry,
+)
+from atn_data.importers.udacity import folder_entry
+from atn_data.layout import CAMERA_FRONT, RecordingWriter
+
+MANIFEST = "manifest.json"
+IMAGES = "images"
+MANIFEST_LINES = 5
+# Speed keys some car templates record (odometry, DonkeyGym's simulator), in m/s.
+SPEED_KEYS = ("enc/speed", "pos/speed")
+HUMAN_MODES = ("user",)
+_CATALOG = re.compile(r"^catalog_\d+\.catalog$")
+_IMAGE = re.compile(r"^[\w.-]+\.(jpg|jpeg|png)$", re.IGNORECASE)
+
+
+def is_tub(folder: Path) -> bool:
+    """A folder holding a tub's manifest.json beside at least one catalog."""
+    return (folder / MANIFEST).is_file() and any(folder.glob("catalog_*.catalog"))
+
+
+@dataclass
+class TubManifest:
+    """What manifest.json says; `catalogs` are paths inside the tub, in order."""
+
+    inputs: list[str]
+    catalogs: list[Path]
+    current_index: int
+    deleted: frozenset[int]
+
+
+def read_manifest(tub: Path) -> TubManifest:
+    """The tub's manifest.json, checked line by line (one BadFieldError naming what is wrong)."""
+    path = tub / MANIFEST
+    check_source(path, "tub manifest", root=tub)
+    with os.fdopen(open_source(path, tub, MAX_TABLE_BYTES), "rb") as f:
+        lines = [line for line in f.read().decode("utf-8", "replace").splitlines() if line]
+    if len(lines) < MANIFEST_LINES:
+        raise BadFieldError(path, f"{len(lines)} lines, a tub manifest has {MANIFEST_LINES}")
+    try:
+        inputs = json.loads(lines[0])
+        meta = json.loads(lines[4])
+    except json.JSONDecodeError as exc:
+        raise BadFieldError(path, f"not JSON lines ({exc.msg})") from exc
+    if not isinstance(meta, dict) or not isinstance(meta.get("paths"), list):
+        raise MissingSignalError(path, "line 5 holds no catalog `paths`")
+    catalogs = []
+    for name in meta["paths"]:
+        if not isinstance(name, str) or not _CATALOG.match(name):
+            raise BadFieldError(path, f"catalog path {name!r} is not a catalog_N.catalog name")
+        catalogs.append(tub / name)
+    deleted = meta.get("deleted_indexes", [])
+    if not isinstance(deleted, list) or not all(isinstance(i, int) for i in deleted):
+        raise BadFieldError(path, "`deleted_indexes` must be a list of record indexes")
+    current = meta.get("current_index", 0)
+    return TubManifest(
+        inputs=[str(k) for k in inputs] if isinstance(inputs, list) else [],
+        catalogs=catalogs,
+        current_index=current if isinstance(current, int) else 0,
+        deleted=frozenset(deleted),
+    )
+
+
+def source_files(job: ImportJob) -> list[dict[str, object]]:
+    """Provenance entries of everything the tub is made of."""
+    tub = job.sources["tub"]
+    manifest = read_manifest(tub)
+    entries = [source_file_entry(tub / MANIFEST)]
+    for cat in manifest.catalogs:
+        for p in (cat, cat.with_suffix(".catalog_manifest")):
+            if p.is_file():
+                entries.append(source_file_entry(p))
+    images = folder_entry(tub / IMAGES)
+    if images:
+        entries.append(images)
+    return entries
+
+
+def _records(tub: Path, manifest: TubManifest, result: ImportResult) -> Iterator[dict]:
+    """Records not marked deleted, one line at a time, positions counted as DonkeyCar does."""
+    position = 0
+    for cat in manifest.catalogs:
+        try:
+            fd = open_source(cat, tub, MAX_TABLE_BYTES)
+        except FileNotFoundError:
+            result.skipped["catalogs named in the manifest but missing"] += 1
+            continue
+        with os.fdopen(fd, "rb") as f:
+            for raw in f:
+                if not raw.strip():
+                    continue
+                index, position = position, position + 1
+                if index in manifest.deleted:
+                    result.skipped["records marked deleted"] += 1
+                    continue
+                try:
+                    record = json.loads(raw)
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    result.skipped["catalog lines that are not JSON"] += 1
+                    continue
+                if not isinstance(record, dict):
+                    result.skipped["catalog lines that are not JSON"] += 1
+                    continue
+                yield record
+
+
+def _number(value: object) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
+def _image(tub: Path, name: object, result: ImportResult) -> tuple[bytes, str] | None:
+    """A record's image bytes and format, or None (counted) when unusable."""
+    if not isinstance(name, str) or not _IMAGE.match(name):
+        result.skipped["records without an image name"] += 1
+        return None
+    try:
+        data = read_source(tub / IMAGES / name, root=tub)
+    except FileNotFoundError:
+        result.skipped["records whose image is missing"] += 1
+        return None
+    except UnsafePathError as exc:
+        result.skipped[f"images refused ({exc.problem})"] += 1
+        return None
+    fmt = "png" if data.startswith(b"\x89PNG") else "jpeg"
+    if not data or not (data.startswith(b"\xff\xd8") or fmt == "png") or not jpeg_decodes(data):
+        result.skipped["zero-byte or corrupt images"] += 1
+        return None
+    return data, fmt
+
+
+def import_donkey(
+    job: ImportJob,
+    out_path: Path,
+    options: ImportOptions,
+    progress: ProgressFn | None = None,
+) -> ImportResult:
+    """Import one tub into `out_path` (atomically). Images pass through untouched."""
+    tub = job.sources["tub"]
+    result = ImportResult(job=job, output=out_path)
+    manifest = read_manifest(tub)
+    sources = source_files(job)
+    scale = options.donkey_max_angle_deg
+    times: list[int] = []
+    modes: Counter = Counter()
+    speed_key = next((k for k in SPEED_KEYS if k in manifest.inputs), None)
+    with RecordingWriter(out_path) as writer:
+        for record in _records(tub, manifest, result):
+            if progress:
+                progress(1)
+            t_ms = _number(record.get("_timestamp_ms"))
+            if t_ms is None or t_ms < 0:
+                result.skipped["records without a timestamp"] += 1
+                continue
+            image = _image(tub, record.get("cam/image_array"), result)
+            if image is None:
+                continue
+            t = int(t_ms) * 1_000_000
+            writer.image(CAMERA_FRONT, t, *image)
+            times.append(t)
+            mode = record.get("user/mode")
+            modes[str(mode)] += 1
+            angle = _number(record.get("user/angle"))
+            if mode is not None and mode not in HUMAN_MODES:
+                result.skipped["records steered by the autopilot (no human steering)"] += 1
+            elif angle is None:
+                result.skipped["records without a user/angle"] += 1
+            else:
+                # -1 is full left; the layout's steering is positive right: same sign.
+                writer.steering(t, angle * scale, "road_wheel")
+            speed = _number(record.get(speed_key)) if speed_key else None
+            writer.kinematics(t, speed_mps=speed)
+            writer.controls(t, throttle=_number(record.get("user/throttle")), brake=None)
+        if not times:
+            raise EmptyRecordingError(tub, f"no usable records ({_describe(result)})")
+        dt = np.diff(np.asarray(times, dtype=np.int64))
+        rate = round(1e9 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
+        prov = make_provenance(
+            job,
+            sources,
+            options,
+            units={
+                "steering": f"road-wheel degrees (user/angle x {scale:g})",
+                "steering_source": "user/angle in -1..1, -1 full left (same sign as the layout)",
+                "speed": f"m/s ({speed_key})" if speed_key else "not recorded",
+                "time": "_timestamp_ms (the car's wall clock), as integer ns",
+                "throttle": "user/throttle in -1..1 (negative: reverse or brake)",
+            },
+            rates={"camera": rate},
+            steer_ratio=None,
+            extra={
+                "tub_inputs": manifest.inputs,
+                "deleted_records": len(manifest.deleted),
+                "modes": dict(sorted(modes.items())),
+            },
+        )
+        writer.add_provenance(prov)
+        result.messages = sum(writer.counts.values())
+    result.frames = len(times)
+    result.skipped = +result.skipped
+    return result
+
+
+def record_count(job: ImportJob) -> int:
+    """Progress-bar units: records in the catalogs (0 when the tub cannot be read)."""
+    try:
+        manifest = read_manifest(job.sources["tub"])
+    except (OSError, BadFieldError, MissingSignalError):
+        return 0
+    return max(manifest.current_index, 0)
+
+
+def _describe(result: ImportResult) -> str:
+    return ", ".join(f"{n} {why}" for why, n in sorted(result.skipped.items())) or "no records"

@@ -1,0 +1,113 @@
+"""Each source kind through the existing commands: import -> curate -> one training step, the
+output opened by `rerun mcap convert`; `import` on any folder tree of them; `info` names the
+kind."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.fixtures.donkey_tub import write_donkey_tub
+from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
+
+RERUN = Path(sys.executable).parent / "rerun"
+TRAIN_ONE_STEP = ["--model", "nvidia", "--epochs", "1", "--batch-size", "4"]
+TRAIN_ONE_STEP += ["--samples-per-epoch", "4", "--no-augment"]
+
+
+def _import_and_curate(run_cli, src: Path, tmp: Path) -> tuple[Path, Path]:
+    rec, shards = tmp / "rec", tmp / "shards"
+    r = run_cli("-q", "import", src, "--out", rec)
+    assert r.code == 0, r.err
+    r = run_cli("-q", "curate", rec, "--out", shards, "--min-speed", "0")
+    assert r.code == 0, r.err
+    assert (shards / "manifest.parquet").exists()
+    return rec, shards
+
+
+def _train_one_step(run_cli, shards: Path, tmp: Path) -> None:
+    r = run_cli("-q", "train", shards, "--out", tmp / "run", *TRAIN_ONE_STEP)
+    assert r.code == 0, r.err
+    assert (tmp / "run" / "model.safetensors").exists()
+
+
+def _rerun_converts(mcap: Path, tmp: Path) -> str:
+    rrd = tmp / f"{mcap.stem}.rrd"
+    subprocess.run([RERUN, "mcap", "convert", mcap, "-o", rrd], check=True, capture_output=True)
+    printed = subprocess.run([RERUN, "rrd", "print", rrd], capture_output=True, text=True)
+    return printed.stdout
+
+
+def _donkey(tmp: Path) -> Path:
+    src = tmp / "src"
+    write_donkey_tub(src / "tub_1_21-04-23", records=36, speed=True, deleted=(3,))
+    return src / "tub_1_21-04-23"
+
+
+def test_donkey_imports_curates_and_opens_in_rerun(tmp_path, run_cli):
+    rec, _ = _import_and_curate(run_cli, _donkey(tmp_path), tmp_path)
+    printed = _rerun_converts(rec / "tub_1_21-04-23.mcap", tmp_path)
+    front = [line for line in printed.splitlines() if "- /camera/front -" in line]
+    assert any("EncodedImage:blob" in line and "with 35 rows" in line for line in front)
+    r = run_cli("info", rec)
+    assert "source: donkey, DonkeyCar tub v2" in r.out
+
+
+@pytest.mark.slow
+def test_donkey_trains_one_step(tmp_path, run_cli):
+    _, shards = _import_and_curate(run_cli, _donkey(tmp_path), tmp_path)
+    _train_one_step(run_cli, shards, tmp_path)
+
+
+def _tree(tmp: Path) -> Path:
+    """A tree as people keep one: the built-in sample's output folder layout (comma/ root and
+    udacity/<clip>/ two levels down), tubs under a date folder, notes and old outputs."""
+    root = tmp / "data"
+    write_comma_clip(root / "sample" / "comma", frames=6)
+    write_udacity_recording(root / "sample" / "udacity" / "desert-driver1-lap1", rows=3)
+    write_udacity_recording(root / "sample" / "udacity" / "suburb-test-1", rows=3)
+    write_donkey_tub(root / "donkey" / "2021-04-23" / "data", records=6)
+    write_donkey_tub(root / "donkey" / "2021-04-24" / "data", records=6)
+    (root / "README.txt").write_text("my driving data\n")
+    (root / "old").mkdir()
+    (root / "old" / "lap.mcap").write_bytes(b"\x89MCAP0\r\n")
+    (root / ".cache").mkdir()
+    return root
+
+
+def test_a_tree_of_every_kind_imports_every_recording(tmp_path, run_cli):
+    root = _tree(tmp_path)
+    out = tmp_path / "rec"
+    r = run_cli("-q", "import", root, "--out", out)
+    assert r.code == 0, r.err
+    names = sorted(p.name for p in out.iterdir())
+    expected = [COMMA_CLIP, "2021-04-23-data", "2021-04-24-data"]
+    expected += ["desert-driver1-lap1", "suburb-test-1"]
+    assert names == sorted(f"{n}.mcap" for n in expected)
+    assert "found: 1 comma, 2 donkey, 2 udacity" in r.out
+    assert "skipped 1 MCAP files" in r.out and "skipped 1 files of no known recording kind" in r.out
+    assert "hidden folders" in r.out
+    r = run_cli("-q", "import", root, "--out", out)
+    assert r.code == 0 and r.out.count("up to date") == 5
+
+
+def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
+    root = _tree(tmp_path)
+    (root / "donkey" / "2021-04-24" / "data" / "manifest.json").write_text("[]\n")
+    out = tmp_path / "rec"
+    r = run_cli("import", root, "--out", out)
+    assert r.code == 2
+    errors = [line for line in r.err.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "2021-04-24/data/manifest.json: 1 lines" in errors[0]
+    assert len(list(out.glob("*.mcap"))) == 4
+
+
+def test_a_tree_with_no_recording_is_one_line(tmp_path, run_cli):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "a.txt").write_text("x")
+    r = run_cli("import", tmp_path / "notes", "--out", tmp_path / "rec")
+    assert r.code == 2 and "no recording of a known kind" in r.err
+    assert not (tmp_path / "rec").exists()
