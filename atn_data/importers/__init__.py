@@ -29,8 +29,10 @@ from atn_data.importers.donkey import source_files as donkey_source_files
 from atn_data.importers.tree import TreeScan, walk
 from atn_data.importers.udacity import LOG_NAME, import_udacity
 from atn_data.importers.udacity import source_files as udacity_source_files
+from atn_data.importers.udacity_bag import import_udacity_bag
+from atn_data.importers.udacity_bag import message_count as bag_message_count
 
-FORMATS = ("auto", "comma", "udacity", "donkey")
+FORMATS = ("auto", "comma", "udacity", "donkey", "udacity-bag")
 
 __all__ = [
     "FORMATS",
@@ -95,8 +97,16 @@ def _donkey_folder(path: Path) -> list[ImportJob] | None:
     return [_donkey_job(path)] if is_tub(path) else None
 
 
+def _bag_file(path: Path) -> list[ImportJob] | None:
+    return [_bag_job(path)] if path.suffix.lower() == ".bag" else None
+
+
+def _bag_job(path: Path) -> ImportJob:
+    return ImportJob("udacity-bag", path.stem, {"bag": path})
+
+
 FOLDER_KINDS = [_comma_folder, _donkey_folder, _udacity_folder]
-FILE_KINDS: list = []
+FILE_KINDS = [_bag_file]
 
 
 def _detect(path: Path) -> str:
@@ -114,8 +124,12 @@ def _detect(path: Path) -> str:
         return "udacity"
     if path.name == MANIFEST:
         return "donkey"
+    if path.suffix.lower() == ".bag":
+        return "udacity-bag"
     raise UnknownFormatError(
-        path, "not a Comma dataset (camera/ + log/), clip file (.h5), Udacity recording or tub"
+        path,
+        "not a Comma dataset (camera/ + log/), clip file (.h5), Udacity recording or bag, "
+        "or DonkeyCar tub",
     )
 
 
@@ -147,6 +161,13 @@ def discover(src: Path, fmt: str = "auto") -> list[ImportJob]:
         if not (tub / MANIFEST).is_file():
             raise BadInputError(tub, f"no {MANIFEST}: not a DonkeyCar tub")
         return [_donkey_job(tub)]
+    if kind == "udacity-bag":
+        if src.is_dir():
+            bags = sorted(src.glob("*.bag"))
+            if not bags:
+                raise BadInputError(src, "no .bag files in this folder")
+            return [_bag_job(b) for b in bags]
+        return [_bag_job(src)]
     raise UnknownFormatError(src, f"unknown format {fmt!r}")
 
 
@@ -240,6 +261,8 @@ def current_sources(job: ImportJob) -> list[dict[str, object]]:
         return udacity_source_files(job)
     if job.format == "donkey":
         return donkey_source_files(job)
+    if job.format == "udacity-bag":
+        return [source_file_entry(job.sources["bag"])]
     return [source_file_entry(job.sources[k], levels=2) for k in ("camera", "log")]
 
 
@@ -256,7 +279,12 @@ def run_job(
         sources = current_sources(job)
         if is_current(out_path, sources, options):
             return ImportResult(job=job, output=out_path, up_to_date=True)
-    importer = {"comma": import_comma, "udacity": import_udacity, "donkey": import_donkey}
+    importer = {
+        "comma": import_comma,
+        "udacity": import_udacity,
+        "donkey": import_donkey,
+        "udacity-bag": import_udacity_bag,
+    }
     return importer[job.format](job, out_path, options, progress)
 
 
@@ -265,6 +293,8 @@ def job_size(job: ImportJob) -> int:
     (DonkeyCar)."""
     if job.format == "donkey":
         return record_count(job)
+    if job.format == "udacity-bag":
+        return bag_message_count(job)
     if job.format == "comma":
         try:
             check_source(job.sources["log"], "log")

@@ -196,6 +196,17 @@ def encode_planes(chw_rgb: np.ndarray, options: ImportOptions) -> bytes:
     return buf.tobytes()
 
 
+def encode_bgr(bgr: np.ndarray, options: ImportOptions) -> bytes:
+    """Encode one decoded BGR frame (HxWx3, or HxW grey) once, as the recording will keep it."""
+    if options.image_format == "png":
+        ok, buf = cv2.imencode(".png", bgr)
+    else:
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, options.jpeg_quality])
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a frame")
+    return buf.tobytes()
+
+
 def open_source(path: Path, root: Path | None = None, limit: int | None = None) -> int:
     """Open a source file for reading, the one way importers do: resolved, refused when it
     leaves `root` (a link outside the recording), when it is no regular file (FIFO, device:

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.fixtures.donkey_tub import write_donkey_tub
+from tests.fixtures.ros_bags import write_udacity_bag
 from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
 
 RERUN = Path(sys.executable).parent / "rerun"
@@ -62,6 +63,30 @@ def test_donkey_trains_one_step(tmp_path, run_cli):
     _train_one_step(run_cli, shards, tmp_path)
 
 
+def _bag(tmp: Path) -> Path:
+    bag = tmp / "src" / "HMB_1.bag"
+    bag.parent.mkdir(parents=True)
+    write_udacity_bag(bag, seconds=2.0)
+    return bag
+
+
+def test_udacity_bag_imports_curates_and_opens_in_rerun(tmp_path, run_cli):
+    rec, shards = _import_and_curate(run_cli, _bag(tmp_path), tmp_path)
+    printed = _rerun_converts(rec / "HMB_1.mcap", tmp_path)
+    for cam in ("front", "left", "right"):
+        rows = [line for line in printed.splitlines() if f"- /camera/{cam} -" in line]
+        assert any("EncodedImage:blob" in line and "with 40 rows" in line for line in rows)
+    assert "source: udacity-bag, Udacity Challenge 2 ROS1 bag" in run_cli("info", rec).out
+    summary = (shards / "summary.txt").read_text()
+    assert "steering frame steering_wheel" in summary and "kept 40 of 40" in summary
+
+
+@pytest.mark.slow
+def test_udacity_bag_trains_one_step(tmp_path, run_cli):
+    _, shards = _import_and_curate(run_cli, _bag(tmp_path), tmp_path)
+    _train_one_step(run_cli, shards, tmp_path)
+
+
 def _tree(tmp: Path) -> Path:
     """A tree as people keep one: the built-in sample's output folder layout (comma/ root and
     udacity/<clip>/ two levels down), tubs under a date folder, notes and old outputs."""
@@ -71,6 +96,8 @@ def _tree(tmp: Path) -> Path:
     write_udacity_recording(root / "sample" / "udacity" / "suburb-test-1", rows=3)
     write_donkey_tub(root / "donkey" / "2021-04-23" / "data", records=6)
     write_donkey_tub(root / "donkey" / "2021-04-24" / "data", records=6)
+    (root / "bags").mkdir()
+    write_udacity_bag(root / "bags" / "HMB_1.bag", seconds=0.5)
     (root / "README.txt").write_text("my driving data\n")
     (root / "old").mkdir()
     (root / "old" / "lap.mcap").write_bytes(b"\x89MCAP0\r\n")
@@ -85,13 +112,13 @@ def test_a_tree_of_every_kind_imports_every_recording(tmp_path, run_cli):
     assert r.code == 0, r.err
     names = sorted(p.name for p in out.iterdir())
     expected = [COMMA_CLIP, "2021-04-23-data", "2021-04-24-data"]
-    expected += ["desert-driver1-lap1", "suburb-test-1"]
+    expected += ["HMB_1", "desert-driver1-lap1", "suburb-test-1"]
     assert names == sorted(f"{n}.mcap" for n in expected)
-    assert "found: 1 comma, 2 donkey, 2 udacity" in r.out
+    assert "found: 1 comma, 2 donkey, 2 udacity, 1 udacity-bag" in r.out
     assert "skipped 1 MCAP files" in r.out and "skipped 1 files of no known recording kind" in r.out
     assert "hidden folders" in r.out
     r = run_cli("-q", "import", root, "--out", out)
-    assert r.code == 0 and r.out.count("up to date") == 5
+    assert r.code == 0 and r.out.count("up to date") == 6
 
 
 def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
@@ -102,7 +129,7 @@ def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
     assert r.code == 2
     errors = [line for line in r.err.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "2021-04-24/data/manifest.json: 1 lines" in errors[0]
-    assert len(list(out.glob("*.mcap"))) == 4
+    assert len(list(out.glob("*.mcap"))) == 5
 
 
 def test_a_tree_with_no_recording_is_one_line(tmp_path, run_cli):

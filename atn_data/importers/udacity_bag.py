@@ -1,0 +1,293 @@
+"""Udacity Self-Driving Car Challenge 2 ROS1 bags to MCAP, read with rosbags (no ROS install).
+
+Topics (udacity/self-driving-car, datasets/CH2): `/{center,left,right}_camera/image_color/
+compressed` (`sensor_msgs/CompressedImage`, JPEG passed through untouched; older bags carry raw
+`sensor_msgs/Image` on `/..._camera/image_color`, encoded once), `/vehicle/steering_report`
+(`dbw_mkz_msgs/SteeringReport`: `steering_wheel_angle` in radians, positive left as ROS has
+it; `speed` m/s), `/vehicle/imu/data_raw` (`sensor_msgs/Imu`) and `/vehicle/gps/fix`. Message
+definitions come from the bag itself: the DBW types are in no default type store. Each message
+is timed by its header stamp (when the sample was taken; the bag time where the stamp is 0).
+
+The `2016-10-25*` bags have their left and centre cameras swapped: there the left camera's
+topic is the front camera and the centre camera's topic the left one, said in the provenance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from atn_data.errors import BadFieldError, EmptyRecordingError, MissingSignalError, UnsafePathError
+from atn_data.importers.common import (
+    BackgroundHash,
+    ImportJob,
+    ImportOptions,
+    ImportResult,
+    ProgressFn,
+    check_source,
+    encode_bgr,
+    jpeg_decodes,
+    make_provenance,
+)
+from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
+
+STEERING_REPORT = "/vehicle/steering_report"
+IMU = "/vehicle/imu/data_raw"
+GPS = "/vehicle/gps/fix"
+# The Lincoln MKZ's steering ratio (dbw_mkz_twist_controller's default `steering_ratio`).
+STEER_RATIO = 14.8
+SWAPPED_DATE = "2016-10-25"
+PACIFIC_DAYLIGHT_S = -7 * 3600  # the bags were recorded in California, October: UTC-7
+IMU_HOLD_NS = 100_000_000  # an IMU sample older than this is not used for kinematics
+CAMERAS = {"center": CAMERA_FRONT, "left": CAMERA_LEFT, "right": CAMERA_RIGHT}
+SWAPPED = {"center": CAMERA_LEFT, "left": CAMERA_FRONT, "right": CAMERA_RIGHT}
+_BAYER = {
+    "bayer_rggb8": cv2.COLOR_BayerRG2BGR,
+    "bayer_bggr8": cv2.COLOR_BayerBG2BGR,
+    "bayer_gbrg8": cv2.COLOR_BayerGB2BGR,
+    "bayer_grbg8": cv2.COLOR_BayerGR2BGR,
+}
+
+
+def camera_topics() -> dict[str, str]:
+    """Bag topic -> camera name, compressed and raw forms."""
+    out = {}
+    for cam in CAMERAS:
+        out[f"/{cam}_camera/image_color/compressed"] = cam
+        out[f"/{cam}_camera/image_color"] = cam
+    return out
+
+
+def is_swapped(bag: Path, start_ns: int) -> bool:
+    """A 2016-10-25 bag: by its name, or by the local date it was recorded on."""
+    if SWAPPED_DATE in bag.name:
+        return True
+    local_s = start_ns // 1_000_000_000 + PACIFIC_DAYLIGHT_S
+    return bool(np.datetime64(local_s, "s").astype("datetime64[D]") == np.datetime64(SWAPPED_DATE))
+
+
+@contextmanager
+def open_bag(path: Path) -> Iterator[object]:
+    """A rosbags AnyReader on one ROS1 bag, its errors one line naming the bag."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+
+    try:
+        check_source(path, "bag")
+    except UnsafePathError as exc:
+        raise BadFieldError(path, f"not a ROS1 bag ({exc.problem})") from exc
+    reader = AnyReader([path])
+    try:
+        reader.open()
+    except (AnyReaderError, Exception) as exc:  # rosbags' ReaderError and struct errors
+        raise BadFieldError(path, f"not a readable ROS1 bag ({_short(exc)})") from exc
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _stamp_ns(msg: object, bag_ns: int) -> int:
+    header = getattr(msg, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is None:
+        return bag_ns
+    ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return ns if ns > 0 else bag_ns
+
+
+def raw_to_bgr(msg: object) -> np.ndarray | None:
+    """A `sensor_msgs/Image` as BGR (or grey) pixels, None for an encoding not handled."""
+    h, w, step, enc = int(msg.height), int(msg.width), int(msg.step), str(msg.encoding)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    channels = {"rgb8": 3, "bgr8": 3, "mono8": 1, **dict.fromkeys(_BAYER, 1)}.get(enc)
+    if channels is None or h <= 0 or step < w * channels or data.size < h * step:
+        return None
+    rows = data[: h * step].reshape(h, step)[:, : w * channels]
+    img = rows.reshape(h, w, channels) if channels == 3 else rows.reshape(h, w)
+    if enc == "rgb8":
+        return cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if enc in _BAYER:
+        return cv2.cvtColor(np.ascontiguousarray(img), _BAYER[enc])
+    return np.ascontiguousarray(img)
+
+
+@dataclass
+class _Imu:
+    t_ns: int = -(2**62)
+    accel_mps2: float | None = None
+    yaw_rate_dps: float | None = None
+
+
+def import_udacity_bag(
+    job: ImportJob, out_path: Path, options: ImportOptions, progress: ProgressFn | None = None
+) -> ImportResult:
+    """Import one bag into `out_path` (atomically), one message at a time in bag order."""
+    bag = job.sources["bag"]
+    result = ImportResult(job=job, output=out_path)
+    with open_bag(bag) as reader:
+        swapped = is_swapped(bag, reader.start_time)
+        cameras = SWAPPED if swapped else CAMERAS
+        by_topic = camera_topics()
+        names = {*by_topic, STEERING_REPORT, IMU}
+        wanted = [c for c in reader.connections if c.topic in names]
+        if not any(c.topic in by_topic for c in wanted):
+            raise MissingSignalError(bag, "no camera topic (/center_camera/image_color...)")
+        if not any(c.topic == STEERING_REPORT for c in wanted):
+            raise MissingSignalError(bag, f"no {STEERING_REPORT} topic")
+        types = {c.topic: c.msgtype for c in reader.connections}
+        hashes = BackgroundHash([bag])
+        counts: Counter = Counter()
+        front_times: list[int] = []
+        imu = _Imu()
+        with RecordingWriter(out_path) as writer:
+            for conn, bag_ns, raw in _messages(reader, wanted, bag):
+                if progress:
+                    progress(1)
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:  # a message its own definition does not describe
+                    raise BadFieldError(
+                        bag, f"{conn.topic} message at {bag_ns} ns does not decode ({_short(exc)})"
+                    ) from exc
+                t = _stamp_ns(msg, bag_ns)
+                counts[conn.topic] += 1
+                if conn.topic in by_topic:
+                    topic = cameras[by_topic[conn.topic]]
+                    if _write_image(writer, topic, t, msg, options, result) and topic == (
+                        CAMERA_FRONT
+                    ):
+                        front_times.append(t)
+                elif conn.topic == IMU:
+                    imu = _Imu(t, _finite(msg.linear_acceleration.x), _yaw_dps(msg))
+                else:
+                    _write_steering(writer, t, msg, imu, result)
+            if not front_times:
+                raise EmptyRecordingError(bag, "no front camera frame could be read")
+            prov = _provenance(job, options, hashes.result(), front_times, types, counts, swapped)
+            writer.add_provenance(prov)
+            result.messages = sum(writer.counts.values())
+    result.frames = len(front_times)
+    result.skipped = +result.skipped
+    return result
+
+
+def _messages(reader, connections, bag: Path) -> Iterator[tuple]:
+    """The bag's messages in bag order; a chunk that cannot be read is one line naming it."""
+    from rosbags.rosbag1 import ReaderError
+
+    it = reader.messages(connections=connections)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except (ReaderError, OSError, ValueError, EOFError) as exc:
+            raise BadFieldError(bag, f"damaged ROS1 bag ({_short(exc)})") from exc
+        yield item
+
+
+def _finite(value: float) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _yaw_dps(msg: object) -> float | None:
+    """ROS yaw rate is positive counter-clockwise (left); the layout's is positive right."""
+    z = _finite(msg.angular_velocity.z)
+    return None if z is None else -math.degrees(z)
+
+
+def _write_image(writer, topic, t, msg, options, result) -> bool:
+    if hasattr(msg, "format"):  # sensor_msgs/CompressedImage: passed through untouched
+        data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+        if data.startswith(b"\x89PNG"):
+            fmt = "png"
+        elif data.startswith(b"\xff\xd8"):
+            fmt = "jpeg"
+        else:
+            result.skipped[f"{topic} images that are neither JPEG nor PNG"] += 1
+            return False
+        if topic == CAMERA_FRONT and not jpeg_decodes(data):
+            result.undecodable += 1
+        writer.image(topic, t, data, fmt)
+        return True
+    bgr = raw_to_bgr(msg)
+    if bgr is None:
+        result.skipped[f"raw {topic} images of an encoding not read ({msg.encoding})"] += 1
+        return False
+    writer.image(topic, t, encode_bgr(bgr, options), options.image_format)
+    return True
+
+
+def _write_steering(writer, t, msg, imu: _Imu, result: ImportResult) -> None:
+    angle = _finite(msg.steering_wheel_angle)
+    if angle is None:
+        result.skipped["steering reports with a non-finite angle"] += 1
+    else:
+        # steering_wheel_angle is radians, positive left (ROS); the layout steers positive right.
+        writer.steering(t, -math.degrees(angle), "steering_wheel")
+    fresh = abs(t - imu.t_ns) <= IMU_HOLD_NS
+    writer.kinematics(
+        t,
+        speed_mps=_finite(msg.speed),
+        accel_mps2=imu.accel_mps2 if fresh else None,
+        yaw_rate_dps=imu.yaw_rate_dps if fresh else None,
+    )
+
+
+def _provenance(job, options, source_files, front_times, types, counts, swapped):
+    dt = np.diff(np.asarray(front_times, dtype=np.int64))
+    cam_hz = round(1e9 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
+    fronts = ("left" if swapped else "center") + "_camera"
+    extra: dict[str, object] = {
+        "topics": {t: types[t] for t in sorted(types)},
+        "messages": {t: n for t, n in sorted(counts.items())},
+        "front_camera": f"/{fronts}/image_color",
+    }
+    if GPS in types:
+        extra["not_imported"] = {GPS: "the layout has no position channel"}
+    if swapped:
+        extra["camera_swap"] = (
+            f"{SWAPPED_DATE} bag: left and centre cameras were swapped when recorded; "
+            "/left_camera is imported as /camera/front, /center_camera as /camera/left"
+        )
+    rates = {"camera": cam_hz}
+    return make_provenance(
+        job,
+        source_files,
+        options,
+        units={
+            "steering": "degrees at the steering wheel (-steering_wheel_angle rad -> deg)",
+            "steering_source": "dbw_mkz_msgs/SteeringReport steering_wheel_angle, rad, "
+            "positive left (ROS)",
+            "speed": "m/s (SteeringReport speed)",
+            "accel": "m/s^2 (Imu linear_acceleration.x)",
+            "yaw_rate": "deg/s, positive right (-Imu angular_velocity.z)",
+            "time": "message header stamps (bag time where 0), ns",
+        },
+        rates=rates,
+        steer_ratio=STEER_RATIO,
+        extra=extra,
+    )
+
+
+def message_count(job: ImportJob) -> int:
+    """Progress-bar units: the messages of the topics imported (0 when unreadable)."""
+    try:
+        with open_bag(job.sources["bag"]) as reader:
+            names = {*camera_topics(), STEERING_REPORT, IMU}
+            return sum(c.msgcount for c in reader.connections if c.topic in names)
+    except (OSError, BadFieldError):
+        return 0

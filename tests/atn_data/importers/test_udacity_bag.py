@@ -1,0 +1,154 @@
+"""Udacity Challenge 2 ROS1 bags import with definitions read from the bag, JPEGs untouched,
+the wheel angle in the layout's sign, and the 2016-10-25 camera swap undone."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from atn_data.errors import BadFieldError, MissingSignalError
+from atn_data.importers import ImportOptions, discover, run_job
+from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, KINEMATICS, STEERING
+from atn_data.reader import RecordingReader
+from tests.fixtures.ros_bags import (
+    BEND_RAD,
+    SWAPPED_T0_NS,
+    camera_pixels,
+    write_udacity_bag,
+)
+
+
+def _messages(path, topic):
+    with RecordingReader(path) as rec:
+        return list(rec.messages([topic]))
+
+
+def _import(bag, out, **options):
+    (job,) = discover(bag)
+    return run_job(job, out, ImportOptions(**options))
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bags") / "HMB_1.bag"
+    written = write_udacity_bag(path, seconds=1.5, nan_reports=(3,))
+    return path, written
+
+
+@pytest.fixture(scope="module")
+def imported(bag, tmp_path_factory):
+    return _import(bag[0], tmp_path_factory.mktemp("out"))
+
+
+def test_jpegs_pass_through_timed_by_their_header_stamps(bag, imported):
+    _, written = bag
+    assert imported.job.format == "udacity-bag" and imported.frames == 30
+    for cam, topic in (("center", CAMERA_FRONT), ("left", CAMERA_LEFT), ("right", CAMERA_RIGHT)):
+        got = _messages(imported.output, topic)
+        want = written[f"/{cam}_camera/image_color/compressed"]
+        assert [(m.log_time_ns, m.value.data) for m in got] == want
+    with RecordingReader(imported.output) as rec:
+        prov = rec.provenance()
+    assert prov.steer_ratio == 14.8 and "camera_swap" not in prov.parameters
+    assert prov.source_files[0]["name"] == "HMB_1.bag"
+    assert prov.source_files[0]["sha256"] == hashlib.sha256(bag[0].read_bytes()).hexdigest()
+
+
+def test_sign_on_a_left_and_a_right_bend(bag, imported):
+    """steering_wheel_angle is positive left (ROS); the layout steers positive right."""
+    reports = {t: road for t, _, road in bag[1]["/vehicle/steering_report"]}
+    by_bend: dict[str, list[float]] = {}
+    for m in _messages(imported.output, STEERING):
+        by_bend.setdefault(reports[m.log_time_ns], []).append(m.value["angle_deg"])
+        assert m.value["frame"] == "steering_wheel"
+    assert np.mean(by_bend["left"]) == pytest.approx(-math.degrees(BEND_RAD), rel=1e-6)
+    assert np.mean(by_bend["right"]) == pytest.approx(math.degrees(BEND_RAD), rel=1e-6)
+    assert by_bend["straight"] == [0.0] * len(by_bend["straight"])
+
+
+def test_kinematics_from_the_report_and_the_imu(imported):
+    kin = [m.value for m in _messages(imported.output, KINEMATICS)]
+    assert len(kin) == 75
+    assert kin[10]["speed_mps"] == pytest.approx(12.1, abs=1e-5)
+    assert kin[10]["accel_mps2"] == pytest.approx(0.4, abs=1e-6)
+    left = kin[40]["yaw_rate_dps"]  # ROS yaw +0.1 rad/s (left) is -5.7 deg/s in the layout
+    assert left == pytest.approx(-math.degrees(0.1), rel=1e-6)
+
+
+def test_a_nan_report_is_skipped_and_counted(imported):
+    assert imported.skipped == {"steering reports with a non-finite angle": 1}
+    assert len(_messages(imported.output, STEERING)) == 74
+
+
+@pytest.mark.parametrize("by", ["name", "date"])
+def test_2016_10_25_bags_have_left_and_centre_swapped_back(tmp_path, by):
+    name = "udacity-dataset_2016-10-25-11-26-40_0.bag" if by == "name" else "HMB_4.bag"
+    t0 = SWAPPED_T0_NS if by == "date" else None
+    kwargs = {"t0_ns": t0} if t0 else {}
+    written = write_udacity_bag(tmp_path / name, seconds=0.5, **kwargs)
+    result = _import(tmp_path / name, tmp_path / "out")
+    front = [m.value.data for m in _messages(result.output, CAMERA_FRONT)]
+    left = [m.value.data for m in _messages(result.output, CAMERA_LEFT)]
+    assert front == [d for _, d in written["/left_camera/image_color/compressed"]]
+    assert left == [d for _, d in written["/center_camera/image_color/compressed"]]
+    with RecordingReader(result.output) as rec:
+        prov = rec.provenance()
+    assert "left and centre cameras were swapped" in prov.parameters["camera_swap"]
+    assert prov.parameters["front_camera"] == "/left_camera/image_color"
+
+
+def test_raw_image_bags_are_encoded_once(tmp_path):
+    write_udacity_bag(tmp_path / "old.bag", seconds=0.5, raw=True)
+    result = _import(tmp_path / "old.bag", tmp_path / "out", image_format="png")
+    frames = _messages(result.output, CAMERA_FRONT)
+    assert len(frames) == 10 and frames[0].value.format == "png"
+    bgr = cv2.imdecode(np.frombuffer(frames[4].value.data, np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), camera_pixels("center", 4))
+
+
+def test_reimport_is_byte_identical_and_the_bag_untouched(bag, imported, tmp_path):
+    before = hashlib.sha256(bag[0].read_bytes()).hexdigest()
+    again = _import(bag[0], tmp_path / "again")
+    assert again.output.read_bytes() == imported.output.read_bytes()
+    assert hashlib.sha256(bag[0].read_bytes()).hexdigest() == before
+    assert _import(bag[0], imported.output.parent).up_to_date
+
+
+def test_not_a_bag_or_a_truncated_one_is_one_error(bag, tmp_path):
+    fake = tmp_path / "fake.bag"
+    fake.write_text("not a bag\n")
+    with pytest.raises(BadFieldError, match="not a readable ROS1 bag") as err:
+        _import(fake, tmp_path / "out")
+    assert str(err.value).startswith(str(fake))
+    half = tmp_path / "half.bag"
+    half.write_bytes(bag[0].read_bytes()[: bag[0].stat().st_size // 2])
+    with pytest.raises(BadFieldError, match=str(half)):
+        _import(half, tmp_path / "out")
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_a_bag_without_steering_reports_is_refused(tmp_path):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(tmp_path / "cams.bag") as w:
+        conn = w.add_connection(
+            "/center_camera/image_color/compressed",
+            "sensor_msgs/msg/CompressedImage",
+            typestore=store,
+        )
+        types = store.types
+        header = types["std_msgs/msg/Header"](
+            seq=0, stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=""
+        )
+        msg = types["sensor_msgs/msg/CompressedImage"](
+            header=header, format="jpeg", data=np.frombuffer(b"\xff\xd8", np.uint8)
+        )
+        w.write(conn, 10**9, store.serialize_ros1(msg, "sensor_msgs/msg/CompressedImage"))
+    with pytest.raises(MissingSignalError, match="no /vehicle/steering_report topic"):
+        _import(tmp_path / "cams.bag", tmp_path / "out")
