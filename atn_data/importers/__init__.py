@@ -13,6 +13,10 @@ import h5py
 
 from atn_data.errors import BadInputError, UnknownFormatError
 from atn_data.importers.comma import import_comma
+from atn_data.importers.comma2k19 import VIDEO, import_comma2k19, is_segment
+from atn_data.importers.comma2k19 import clip_id as comma2k19_clip_id
+from atn_data.importers.comma2k19 import frame_count as comma2k19_frame_count
+from atn_data.importers.comma2k19 import source_files as comma2k19_source_files
 from atn_data.importers.common import (
     MAX_TABLE_BYTES,
     ImportJob,
@@ -32,7 +36,7 @@ from atn_data.importers.udacity import source_files as udacity_source_files
 from atn_data.importers.udacity_bag import import_udacity_bag
 from atn_data.importers.udacity_bag import message_count as bag_message_count
 
-FORMATS = ("auto", "comma", "udacity", "donkey", "udacity-bag")
+FORMATS = ("auto", "comma", "comma2k19", "udacity", "donkey", "udacity-bag")
 
 __all__ = [
     "FORMATS",
@@ -105,7 +109,15 @@ def _bag_job(path: Path) -> ImportJob:
     return ImportJob("udacity-bag", path.stem, {"bag": path})
 
 
-FOLDER_KINDS = [_comma_folder, _donkey_folder, _udacity_folder]
+def _comma2k19_folder(path: Path) -> list[ImportJob] | None:
+    return [_comma2k19_job(path)] if is_segment(path) else None
+
+
+def _comma2k19_job(segment: Path) -> ImportJob:
+    return ImportJob("comma2k19", comma2k19_clip_id(segment), {"segment": segment})
+
+
+FOLDER_KINDS = [_comma_folder, _comma2k19_folder, _donkey_folder, _udacity_folder]
 FILE_KINDS = [_bag_file]
 
 
@@ -115,6 +127,8 @@ def _detect(path: Path) -> str:
             return "comma"
         if is_tub(path):
             return "donkey"
+        if is_segment(path):
+            return "comma2k19"
         if (path / LOG_NAME).exists():
             return "udacity"
         return "tree"
@@ -126,6 +140,8 @@ def _detect(path: Path) -> str:
         return "donkey"
     if path.suffix.lower() == ".bag":
         return "udacity-bag"
+    if path.name == VIDEO:
+        return "comma2k19"
     raise UnknownFormatError(
         path,
         "not a Comma dataset (camera/ + log/), clip file (.h5), Udacity recording or bag, "
@@ -161,6 +177,11 @@ def discover(src: Path, fmt: str = "auto") -> list[ImportJob]:
         if not (tub / MANIFEST).is_file():
             raise BadInputError(tub, f"no {MANIFEST}: not a DonkeyCar tub")
         return [_donkey_job(tub)]
+    if kind == "comma2k19":
+        segment = src.parent if src.is_file() else src
+        if not (segment / VIDEO).is_file():
+            raise BadInputError(segment, f"no {VIDEO}: not a comma2k19 segment")
+        return [_comma2k19_job(segment)]
     if kind == "udacity-bag":
         if src.is_dir():
             bags = sorted(src.glob("*.bag"))
@@ -263,6 +284,8 @@ def current_sources(job: ImportJob) -> list[dict[str, object]]:
         return donkey_source_files(job)
     if job.format == "udacity-bag":
         return [source_file_entry(job.sources["bag"])]
+    if job.format == "comma2k19":
+        return comma2k19_source_files(job)
     return [source_file_entry(job.sources[k], levels=2) for k in ("camera", "log")]
 
 
@@ -284,6 +307,7 @@ def run_job(
         "udacity": import_udacity,
         "donkey": import_donkey,
         "udacity-bag": import_udacity_bag,
+        "comma2k19": import_comma2k19,
     }
     return importer[job.format](job, out_path, options, progress)
 
@@ -295,6 +319,8 @@ def job_size(job: ImportJob) -> int:
         return record_count(job)
     if job.format == "udacity-bag":
         return bag_message_count(job)
+    if job.format == "comma2k19":
+        return comma2k19_frame_count(job)
     if job.format == "comma":
         try:
             check_source(job.sources["log"], "log")

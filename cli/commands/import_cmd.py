@@ -1,5 +1,5 @@
-"""`atn-data import`: Comma.ai, Udacity and DonkeyCar recordings (or any folder tree of them)
-to one MCAP per clip."""
+"""`atn-data import`: Comma.ai (research, comma2k19), Udacity (simulator, Challenge 2 bags) and
+DonkeyCar recordings, or any folder tree of them, to one MCAP per clip."""
 
 from __future__ import annotations
 
@@ -29,14 +29,27 @@ def _found(found: Discovery) -> None:
 
 
 def _summary(results: list[ImportResult], out: Path) -> None:
-    """One row per clip; the output folder once below (each file is CLIP.mcap in it)."""
-    columns = [("clip", NAME), ("format", NAME)]
-    shown = table(*columns, *((c, NUMBER) for c in ("frames", "messages", "skipped")))
-    for r in results:
-        skipped = sum(r.skipped.values())
-        status = "up to date" if r.up_to_date else str(r.frames)
-        shown.add_row(r.job.clip_id, r.job.format, status, str(r.messages), str(skipped))
-    console.print(shown)
+    """One row per clip; the output folder once below (each file is CLIP.mcap in it). Where
+    the format column does not fit beside the clip ids (comma2k19's are 41 characters) at the
+    terminal's width, one table per format, titled by it, instead."""
+    numbers = ("frames", "messages", "skipped")
+    widest = max(len(r.job.clip_id) for r in results)
+    kinds = sorted({r.job.format for r in results})
+    need = widest + max(map(len, kinds)) + sum(map(len, numbers)) + 3 * (2 + len(numbers))
+    groups = (
+        [(None, results)]
+        if need <= console.width
+        else [(kind, [r for r in results if r.job.format == kind]) for kind in kinds]
+    )
+    for kind, rows in groups:
+        columns = [("clip", NAME), *([("format", NAME)] if kind is None else [])]
+        shown = table(*columns, *((c, NUMBER) for c in numbers), title=kind)
+        for r in rows:
+            skipped = sum(r.skipped.values())
+            status = "up to date" if r.up_to_date else str(r.frames)
+            fmt = [r.job.format] if kind is None else []
+            shown.add_row(r.job.clip_id, *fmt, status, str(r.messages), str(skipped))
+        console.print(shown)
     console.print(f"one MCAP per clip in {out}/ (CLIP.mcap)", highlight=False, soft_wrap=True)
 
 
@@ -81,15 +94,18 @@ def import_(
     sources: Annotated[
         list[Path],
         typer.Argument(
-            help="Comma dataset roots (camera/ + log/), clip files, Udacity recording folders, "
-            "driving_log.csv files, DonkeyCar tubs, or any folder tree holding them."
+            help="Comma dataset roots (camera/ + log/), clip files, comma2k19 segments, Udacity "
+            "recording folders, driving_log.csv files, Challenge 2 .bag files, DonkeyCar tubs, "
+            "or any folder tree holding them."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the MCAP files.")],
     fmt: Annotated[
         str,
         typer.Option(
-            "--format", help="auto | comma | udacity | donkey (auto detects each source)."
+            "--format",
+            help="auto | comma | comma2k19 | udacity | udacity-bag | donkey (auto detects "
+            "each source).",
         ),
     ] = "auto",
     workers: Annotated[int, typer.Option("--workers", "-j", help="Clips imported at once.")] = 1,
@@ -97,7 +113,12 @@ def import_(
         bool, typer.Option("--overwrite", help="Re-import even when an output is current.")
     ] = False,
     image_format: Annotated[
-        str, typer.Option("--image-format", help="Encoding of Comma's raw frames: jpeg | png.")
+        str,
+        typer.Option(
+            "--image-format",
+            help="Encoding of frames that are not JPEG already (Comma, comma2k19, raw bag "
+            "images): jpeg | png.",
+        ),
     ] = "jpeg",
     jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", help="JPEG quality 1-100.")] = 95,
     donkey_max_angle_deg: Annotated[
@@ -108,6 +129,13 @@ def import_(
             "default 25, a hobby car's servo throw).",
         ),
     ] = DONKEY_MAX_ANGLE_DEG,
+    keep_resolution: Annotated[
+        bool,
+        typer.Option(
+            "--keep-resolution",
+            help="Keep comma2k19's 1164x874 frames (default: resized to the models' 320x160).",
+        ),
+    ] = False,
 ) -> None:
     """Import driving recordings into one MCAP per clip, named after the clip.
 
@@ -123,7 +151,7 @@ def import_(
     if fmt not in FORMATS:
         raise typer.BadParameter(f"must be one of {', '.join(FORMATS)}", param_hint="--format")
     try:
-        options = ImportOptions(image_format, jpeg_quality, donkey_max_angle_deg)
+        options = ImportOptions(image_format, jpeg_quality, donkey_max_angle_deg, keep_resolution)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     found = discover_all(sources, fmt)

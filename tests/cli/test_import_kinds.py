@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.fixtures.comma2k19 import write_segment
 from tests.fixtures.donkey_tub import write_donkey_tub
 from tests.fixtures.ros_bags import write_udacity_bag
 from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
@@ -87,6 +88,27 @@ def test_udacity_bag_trains_one_step(tmp_path, run_cli):
     _train_one_step(run_cli, shards, tmp_path)
 
 
+C2K19 = "b0c9d2329ad1606b_2018-08-02--08-34-47--40"
+
+
+def test_comma2k19_imports_curates_and_opens_in_rerun(tmp_path, run_cli):
+    seg = write_segment(tmp_path / "src", frames=30)
+    rec, shards = _import_and_curate(run_cli, seg, tmp_path)
+    printed = _rerun_converts(rec / f"{C2K19}.mcap", tmp_path)
+    front = [line for line in printed.splitlines() if "- /camera/front -" in line]
+    assert any("EncodedImage:blob" in line and "with 30 rows" in line for line in front)
+    assert "source: comma2k19, comma2k19 segment" in run_cli("info", rec).out
+    summary = (shards / "summary.txt").read_text()
+    assert "steering frame steering_wheel" in summary and "kept 30 of 30" in summary
+
+
+@pytest.mark.slow
+def test_comma2k19_trains_one_step(tmp_path, run_cli):
+    seg = write_segment(tmp_path / "src", frames=30)
+    _, shards = _import_and_curate(run_cli, seg, tmp_path)
+    _train_one_step(run_cli, shards, tmp_path)
+
+
 def _tree(tmp: Path) -> Path:
     """A tree as people keep one: the built-in sample's output folder layout (comma/ root and
     udacity/<clip>/ two levels down), tubs under a date folder, notes and old outputs."""
@@ -96,6 +118,7 @@ def _tree(tmp: Path) -> Path:
     write_udacity_recording(root / "sample" / "udacity" / "suburb-test-1", rows=3)
     write_donkey_tub(root / "donkey" / "2021-04-23" / "data", records=6)
     write_donkey_tub(root / "donkey" / "2021-04-24" / "data", records=6)
+    write_segment(root / "comma2k19" / "Chunk_1", frames=4, size=(320, 240))
     (root / "bags").mkdir()
     write_udacity_bag(root / "bags" / "HMB_1.bag", seconds=0.5)
     (root / "README.txt").write_text("my driving data\n")
@@ -112,13 +135,13 @@ def test_a_tree_of_every_kind_imports_every_recording(tmp_path, run_cli):
     assert r.code == 0, r.err
     names = sorted(p.name for p in out.iterdir())
     expected = [COMMA_CLIP, "2021-04-23-data", "2021-04-24-data"]
-    expected += ["HMB_1", "desert-driver1-lap1", "suburb-test-1"]
+    expected += [C2K19, "HMB_1", "desert-driver1-lap1", "suburb-test-1"]
     assert names == sorted(f"{n}.mcap" for n in expected)
-    assert "found: 1 comma, 2 donkey, 2 udacity, 1 udacity-bag" in r.out
+    assert "found: 1 comma, 1 comma2k19, 2 donkey, 2 udacity, 1 udacity-bag" in r.out
     assert "skipped 1 MCAP files" in r.out and "skipped 1 files of no known recording kind" in r.out
     assert "hidden folders" in r.out
     r = run_cli("-q", "import", root, "--out", out)
-    assert r.code == 0 and r.out.count("up to date") == 6
+    assert r.code == 0 and r.out.count("up to date") == 7
 
 
 def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
@@ -129,7 +152,7 @@ def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
     assert r.code == 2
     errors = [line for line in r.err.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "2021-04-24/data/manifest.json: 1 lines" in errors[0]
-    assert len(list(out.glob("*.mcap"))) == 5
+    assert len(list(out.glob("*.mcap"))) == 6
 
 
 def test_a_tree_with_no_recording_is_one_line(tmp_path, run_cli):

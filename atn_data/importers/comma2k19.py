@@ -1,0 +1,303 @@
+"""comma2k19 segments (github.com/commaai/comma2k19) to MCAP.
+
+A segment is one minute of driving in `<route>/<segment>/`, the route named
+`<dongle_id>|<start time>` (comma's unzip helper for file systems that refuse `|` writes `_`):
+
+- `video.hevc`: the road camera as a raw H.265 Annex-B stream, 1164x874 at 20 fps, without
+  timestamps. Decoded with PyAV one frame at a time, never whole.
+- `global_pose/frame_times`: each frame's time (seconds of the device's boot clock, the clock
+  of every processed log), with `frame_positions`, `frame_velocities`, `frame_orientations`.
+  A frame is timed by its entry; when the video and the times differ in length, the shorter
+  one decides.
+- `processed_log/CAN/{speed,steering_angle,...}/{t,value}` and `processed_log/IMU/
+  {accelerometer,gyro,...}/{t,value}`: numpy arrays saved without the `.npy` extension (older
+  layouts name them `car_speed` and `acceleration`), interpolated onto the frame times.
+
+`steering_angle` is degrees at the steering wheel, positive left (openpilot's convention); the
+IMU axes are [forward, right, down], so the gyro's third axis is positive turning right. In the
+example segment comma ships, steering_angle and gyro z correlate at -0.66: opposite signs, as
+those two conventions say. The layout steers positive right: steering is negated, the yaw rate
+kept.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from atn_data.errors import (
+    BadFieldError,
+    EmptyRecordingError,
+    MissingSignalError,
+    TruncatedFileError,
+    UnsafePathError,
+)
+from atn_data.importers.common import (
+    MAX_TABLE_BYTES,
+    BackgroundHash,
+    ImportJob,
+    ImportOptions,
+    ImportResult,
+    ProgressFn,
+    check_source,
+    encode_bgr,
+    make_provenance,
+    open_source,
+    source_file_entry,
+)
+from atn_data.layout import CAMERA_FRONT, RecordingWriter
+
+VIDEO = "video.hevc"
+FRAME_TIMES = "global_pose/frame_times"
+POSE_FILES = ("frame_times", "frame_positions", "frame_velocities", "frame_orientations")
+# Layout field -> the processed_log signals that hold it, newest layout first.
+SIGNALS = {
+    "steering": ("CAN/steering_angle",),
+    "speed": ("CAN/speed", "CAN/car_speed"),
+    "accel": ("IMU/accelerometer", "IMU/acceleration"),
+    "gyro": ("IMU/gyro",),
+}
+MODEL_SIZE = (320, 160)  # width, height the models read
+HOLD_S = 0.1  # a signal is not extrapolated further than this past its first or last sample
+NATIVE_SIZE = (1164, 874)
+
+
+def is_segment(folder: Path) -> bool:
+    """A folder holding a segment's video beside its logs."""
+    return (folder / VIDEO).is_file() and (
+        (folder / "global_pose").is_dir() or (folder / "processed_log").is_dir()
+    )
+
+
+def clip_id(segment: Path) -> str:
+    """`<dongle>_<start>--<segment>`: the route's `|` as comma's unzip helper writes it."""
+    route = segment.resolve().parent.name.replace("|", "_")
+    return f"{route}--{segment.resolve().name}"
+
+
+def load_array(path: Path, root: Path) -> np.ndarray:
+    """One numpy array saved without extension, opened safely, no pickles."""
+    try:
+        fd = open_source(path, root, MAX_TABLE_BYTES)
+    except FileNotFoundError as exc:
+        raise MissingSignalError(path, "not found") from exc
+    with os.fdopen(fd, "rb") as f:
+        try:
+            return np.load(f, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise BadFieldError(path, f"not a numpy array file ({exc})") from exc
+
+
+def _source_paths(segment: Path) -> list[Path]:
+    """The files an import reads: the video, the pose arrays, each signal's t and value."""
+    paths = [segment / VIDEO]
+    paths += [
+        segment / "global_pose" / n for n in POSE_FILES if (segment / "global_pose" / n).is_file()
+    ]
+    for names in SIGNALS.values():
+        name = next((n for n in names if (segment / "processed_log" / n / "t").is_file()), None)
+        if name is not None:
+            paths += [segment / "processed_log" / name / part for part in ("t", "value")]
+    return paths
+
+
+def _names(paths: list[Path], segment: Path) -> list[str]:
+    return ["/".join(p.relative_to(segment).parts) for p in paths]
+
+
+def source_files(job: ImportJob) -> list[dict[str, object]]:
+    """Provenance entries of every file the import reads, named inside the segment."""
+    segment = job.sources["segment"]
+    paths = _source_paths(segment)
+    return [
+        {**source_file_entry(p), "name": name}
+        for p, name in zip(paths, _names(paths, segment), strict=True)
+    ]
+
+
+@dataclass
+class _Signal:
+    name: str
+    t: np.ndarray
+    value: np.ndarray
+
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """Linear interpolation onto `times`; NaN beyond HOLD_S outside the samples."""
+        ok = np.isfinite(self.t) & np.isfinite(self.value)
+        t, v = self.t[ok], self.value[ok]
+        if len(t) == 0:
+            return np.full(len(times), np.nan)
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+        out = np.interp(times, t, v)
+        out[(times < t[0] - HOLD_S) | (times > t[-1] + HOLD_S)] = np.nan
+        return out
+
+
+def _signal(segment: Path, field: str, column: int | None) -> _Signal | None:
+    for name in SIGNALS[field]:
+        folder = segment / "processed_log" / name
+        if not (folder / "t").is_file():
+            continue
+        t = load_array(folder / "t", segment)
+        value = load_array(folder / "value", segment)
+        if value.ndim == 2 and column is not None and value.shape[1] > column:
+            value = value[:, column]
+        elif value.ndim == 2 and value.shape[1] == 1:
+            value = value[:, 0]
+        if t.ndim != 1 or value.ndim != 1 or len(t) != len(value):
+            raise BadFieldError(
+                folder / "value", f"shape {value.shape} does not match `t` of shape {t.shape}"
+            )
+        if not (np.issubdtype(t.dtype, np.number) and np.issubdtype(value.dtype, np.number)):
+            raise BadFieldError(folder / "value", f"not numbers ({value.dtype})")
+        return _Signal(name, t.astype(np.float64), value.astype(np.float64))
+    return None
+
+
+def _frame_times(segment: Path) -> np.ndarray:
+    path = segment / FRAME_TIMES
+    times = load_array(path, segment)
+    if times.ndim != 1 or not np.issubdtype(times.dtype, np.number):
+        raise BadFieldError(path, f"must be one time per frame, got {times.dtype} {times.shape}")
+    return times.astype(np.float64)
+
+
+def import_comma2k19(
+    job: ImportJob, out_path: Path, options: ImportOptions, progress: ProgressFn | None = None
+) -> ImportResult:
+    """Import one segment into `out_path` (atomically), decoding the video frame by frame."""
+    segment = job.sources["segment"]
+    video = segment / VIDEO
+    result = ImportResult(job=job, output=out_path)
+    check_source(video, "video", root=segment)
+    times_s = _frame_times(segment)
+    steering = _signal(segment, "steering", None)
+    if steering is None:
+        raise MissingSignalError(segment / "processed_log" / "CAN", "no steering_angle signal")
+    found = {
+        "steering": steering,
+        "speed": _signal(segment, "speed", 0),
+        "accel": _signal(segment, "accel", 0),  # forward
+        "gyro": _signal(segment, "gyro", 2),  # about the down axis: positive right
+    }
+    values = {k: (s.at(times_s) if s is not None else None) for k, s in found.items()}
+    paths = _source_paths(segment)
+    hashes = BackgroundHash(paths)
+    frames = 0
+    native: tuple[int, int] | None = None
+    with RecordingWriter(out_path) as writer:
+        for i, bgr in enumerate(_decode(video)):
+            if i >= len(times_s):
+                result.skipped["video frames beyond global_pose/frame_times"] += 1
+                continue
+            if native is None:
+                native = (bgr.shape[1], bgr.shape[0])
+            t_s = times_s[i]
+            if not (math.isfinite(t_s) and 0 <= t_s < 9.2e9):
+                result.skipped["frames with a bad time"] += 1
+                continue
+            t = int(round(t_s * 1e9))
+            if not options.keep_resolution:
+                bgr = cv2.resize(bgr, MODEL_SIZE, interpolation=cv2.INTER_AREA)
+            writer.image(CAMERA_FRONT, t, encode_bgr(bgr, options), options.image_format)
+            _write_signals(writer, t, i, values, result)
+            frames += 1
+            if progress:
+                progress(1)
+        decoded = frames + sum(result.skipped.values())
+        if decoded < len(times_s):
+            result.skipped["frame times without a video frame"] = len(times_s) - decoded
+        if frames == 0:
+            raise EmptyRecordingError(video, "no frame decodes")
+        entries = [
+            {**e, "name": name}
+            for e, name in zip(hashes.result(), _names(paths, segment), strict=True)
+        ]
+        prov = _provenance(job, options, entries, times_s[:frames], found, native)
+        writer.add_provenance(prov)
+        result.messages = sum(writer.counts.values())
+    result.frames = frames
+    result.skipped = +result.skipped
+    return result
+
+
+def _write_signals(writer, t: int, i: int, values, result: ImportResult) -> None:
+    steer = values["steering"][i]
+    if math.isfinite(steer):
+        writer.steering(t, -float(steer), "steering_wheel")  # positive left -> positive right
+    else:
+        result.skipped["frames without steering (outside the CAN samples)"] += 1
+
+    def pick(key: str, scale: float = 1.0) -> float | None:
+        col = values[key]
+        return None if col is None or not math.isfinite(col[i]) else float(col[i]) * scale
+
+    writer.kinematics(
+        t,
+        speed_mps=pick("speed"),
+        accel_mps2=pick("accel"),
+        yaw_rate_dps=pick("gyro", 180.0 / math.pi),
+    )
+
+
+def _decode(video: Path):
+    """Frames of a raw HEVC stream as BGR arrays, one at a time; damage is one line."""
+    import av
+
+    try:
+        container = av.open(str(video), format="hevc")
+    except (av.error.FFmpegError, OSError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise BadFieldError(video, f"not an H.265 stream ({why})") from exc
+    with container:
+        if not container.streams.video:
+            raise BadFieldError(video, "no video stream")
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        try:
+            for frame in container.decode(stream):
+                yield frame.to_ndarray(format="bgr24")
+        except av.error.FFmpegError as exc:
+            why = getattr(exc, "strerror", None) or str(exc)
+            raise TruncatedFileError(video, f"video stops decoding ({why})") from exc
+
+
+def _provenance(job, options, entries, times_s, found, native):
+    dt = np.diff(times_s)
+    cam_hz = round(1.0 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
+    size = native if options.keep_resolution else MODEL_SIZE
+    return make_provenance(
+        job,
+        entries,
+        options,
+        units={
+            "steering": "degrees at the steering wheel (-CAN steering_angle)",
+            "steering_source": "CAN steering_angle, deg at the wheel, positive left",
+            "speed": "m/s (CAN speed)",
+            "accel": "m/s^2 (IMU accelerometer, forward axis)",
+            "yaw_rate": "deg/s, positive right (IMU gyro about the down axis)",
+            "time": "global_pose/frame_times (device boot clock, s), as integer ns",
+        },
+        rates={"camera": cam_hz},
+        steer_ratio=None,
+        extra={
+            "signals": {k: (s.name if s else None) for k, s in found.items()},
+            "video_size": list(native) if native else None,
+            "frame_size": list(size) if size else None,
+            "resize": None if options.keep_resolution else "cv2.INTER_AREA, aspect not kept",
+        },
+    )
+
+
+def frame_count(job: ImportJob) -> int:
+    """Progress-bar units: the frame times (0 when they cannot be read)."""
+    try:
+        return len(_frame_times(job.sources["segment"]))
+    except (OSError, BadFieldError, MissingSignalError, UnsafePathError):
+        return 0
