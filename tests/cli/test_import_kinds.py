@@ -13,7 +13,6 @@ import pytest
 from tests.fixtures.comma2k19 import write_segment
 from tests.fixtures.donkey_tub import write_donkey_tub
 from tests.fixtures.ros_bags import write_udacity_bag
-from tests.fixtures.sources import COMMA_CLIP, write_comma_clip, write_udacity_recording
 
 RERUN = Path(sys.executable).parent / "rerun"
 TRAIN_ONE_STEP = ["--model", "nvidia", "--epochs", "1", "--batch-size", "4"]
@@ -109,16 +108,16 @@ def test_comma2k19_trains_one_step(tmp_path, run_cli):
     _train_one_step(run_cli, shards, tmp_path)
 
 
-def _tree(tmp: Path) -> Path:
-    """A tree as people keep one: the built-in sample's output folder layout (comma/ root and
-    udacity/<clip>/ two levels down), tubs under a date folder, notes and old outputs."""
+def _tree(tmp: Path, run_cli) -> Path:
+    """A tree as people keep one: the built-in sample's own output folder (comma/ root and
+    udacity/<clip>/ two levels down), a comma2k19 chunk, tubs under date folders (both called
+    `data`), Challenge 2 bags, notes and old outputs."""
     root = tmp / "data"
-    write_comma_clip(root / "sample" / "comma", frames=6)
-    write_udacity_recording(root / "sample" / "udacity" / "desert-driver1-lap1", rows=3)
-    write_udacity_recording(root / "sample" / "udacity" / "suburb-test-1", rows=3)
+    r = run_cli("-q", "sample", "--out", root / "sample", "--minutes", "0.05", "--workers", "1")
+    assert r.code == 0, r.err
+    write_segment(root / "comma2k19" / "Chunk_1", frames=4, size=(320, 240))
     write_donkey_tub(root / "donkey" / "2021-04-23" / "data", records=6)
     write_donkey_tub(root / "donkey" / "2021-04-24" / "data", records=6)
-    write_segment(root / "comma2k19" / "Chunk_1", frames=4, size=(320, 240))
     (root / "bags").mkdir()
     write_udacity_bag(root / "bags" / "HMB_1.bag", seconds=0.5)
     (root / "README.txt").write_text("my driving data\n")
@@ -128,31 +127,35 @@ def _tree(tmp: Path) -> Path:
     return root
 
 
-def test_a_tree_of_every_kind_imports_every_recording(tmp_path, run_cli):
-    root = _tree(tmp_path)
+def test_a_tree_of_every_kind_and_the_sample_imports_every_recording(tmp_path, run_cli):
+    root = _tree(tmp_path, run_cli)
+    sample_udacity = sorted(p.name for p in (root / "sample" / "udacity").iterdir())
+    sample_comma = sorted(p.stem for p in (root / "sample" / "comma" / "camera").glob("*.h5"))
     out = tmp_path / "rec"
     r = run_cli("-q", "import", root, "--out", out)
     assert r.code == 0, r.err
     names = sorted(p.name for p in out.iterdir())
-    expected = [COMMA_CLIP, "2021-04-23-data", "2021-04-24-data"]
-    expected += [C2K19, "HMB_1", "desert-driver1-lap1", "suburb-test-1"]
+    expected = [C2K19, "2021-04-23-data", "2021-04-24-data", "HMB_1"]
+    expected += sample_udacity + sample_comma
     assert names == sorted(f"{n}.mcap" for n in expected)
-    assert "found: 1 comma, 1 comma2k19, 2 donkey, 2 udacity, 1 udacity-bag" in r.out
-    assert "skipped 1 MCAP files" in r.out and "skipped 1 files of no known recording kind" in r.out
-    assert "hidden folders" in r.out
+    kinds = f"{len(sample_comma)} comma, 1 comma2k19, 2 donkey, {len(sample_udacity)} udacity"
+    assert f"found: {kinds}, 1 udacity-bag" in r.out
+    assert "skipped 1 MCAP files" in r.out and "hidden folders" in r.out
+    assert "files of no known recording kind (e.g." in r.out  # README.txt, sample.json
     r = run_cli("-q", "import", root, "--out", out)
-    assert r.code == 0 and r.out.count("up to date") == 7
+    assert r.code == 0 and r.out.count("up to date") == len(expected)
 
 
 def test_a_tree_with_one_broken_recording_imports_the_rest(tmp_path, run_cli):
-    root = _tree(tmp_path)
+    root = _tree(tmp_path, run_cli)
     (root / "donkey" / "2021-04-24" / "data" / "manifest.json").write_text("[]\n")
     out = tmp_path / "rec"
     r = run_cli("import", root, "--out", out)
     assert r.code == 2
     errors = [line for line in r.err.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "2021-04-24/data/manifest.json: 1 lines" in errors[0]
-    assert len(list(out.glob("*.mcap"))) == 6
+    assert (out / "2021-04-23-data.mcap").exists() and (out / "HMB_1.mcap").exists()
+    assert not (out / "2021-04-24-data.mcap").exists()
 
 
 def test_a_tree_with_no_recording_is_one_line(tmp_path, run_cli):
