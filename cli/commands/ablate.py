@@ -67,7 +67,8 @@ def ablate_cmd(
         ),
     ] = None,
     epochs: Annotated[
-        int | None, typer.Option("--epochs", "-e", help="Epochs per network [default: 3].")
+        int | None,
+        typer.Option("--epochs", "-e", help=f"Epochs per network.  [default: {DEFAULT_EPOCHS}]"),
     ] = None,
     samples_per_epoch: Annotated[
         int | None, typer.Option("--samples-per-epoch", help="Cap windows drawn per epoch.")
@@ -76,7 +77,8 @@ def ablate_cmd(
     rows: Annotated[
         str | None,
         typer.Option(
-            "--rows", help=f"all (default), or a comma-separated subset of: {ROW_KEYS_HELP}."
+            "--rows",
+            help=f"all, or a comma-separated subset of: {ROW_KEYS_HELP}.  [default: all]",
         ),
     ] = None,
     pretrained_vgg: Annotated[
@@ -90,7 +92,10 @@ def ablate_cmd(
     ] = "model",
     closed_loop_km: Annotated[
         float | None,
-        typer.Option("--closed-loop-km", help="Simulator distance per track (km) [default: 1]."),
+        typer.Option(
+            "--closed-loop-km",
+            help=f"Simulator distance per track (km).  [default: {DEFAULT_CLOSED_LOOP_KM:g}]",
+        ),
     ] = None,
     side_cameras: Annotated[
         float | None,
