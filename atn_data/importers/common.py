@@ -113,11 +113,18 @@ def sha256_file(path: Path, chunk: int = 4 * 1024 * 1024, root: Path | None = No
 
 class BackgroundHash:
     """sha256 of large source files computed in a thread while the import runs (hashlib
-    releases the GIL), so provenance costs no extra wall time."""
+    releases the GIL), so provenance costs no extra wall time. `entries` computes the
+    provenance entries another way (a folder of images) instead of one per path."""
 
-    def __init__(self, paths: list[Path], levels: int = 1) -> None:
+    def __init__(
+        self,
+        paths: list[Path],
+        levels: int = 1,
+        entries: Callable[[], list[dict[str, object]]] | None = None,
+    ) -> None:
         self._paths = paths
         self._levels = levels
+        self._entries = entries
         self._result: list[dict[str, object]] | None = None
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -125,7 +132,10 @@ class BackgroundHash:
 
     def _run(self) -> None:
         try:
-            self._result = [source_file_entry(p, self._levels) for p in self._paths]
+            if self._entries is not None:
+                self._result = self._entries()
+            else:
+                self._result = [source_file_entry(p, self._levels) for p in self._paths]
         except BaseException as exc:  # surfaced in result()
             self._error = exc
 

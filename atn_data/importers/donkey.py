@@ -33,6 +33,7 @@ import numpy as np
 from atn_data.errors import BadFieldError, EmptyRecordingError, MissingSignalError, UnsafePathError
 from atn_data.importers.common import (
     MAX_TABLE_BYTES,
+    BackgroundHash,
     ImportJob,
     ImportOptions,
     ImportResult,
@@ -183,7 +184,7 @@ def import_donkey(
     tub = job.sources["tub"]
     result = ImportResult(job=job, output=out_path)
     manifest = read_manifest(tub)
-    sources = source_files(job)
+    hashes = BackgroundHash([], entries=lambda: source_files(job))
     scale = options.donkey_max_angle_deg
     times: list[int] = []
     modes: Counter = Counter()
@@ -221,7 +222,7 @@ def import_donkey(
         rate = round(1e9 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
         prov = make_provenance(
             job,
-            sources,
+            hashes.result(),
             options,
             units={
                 "steering": f"road-wheel degrees (user/angle x {scale:g})",
