@@ -71,6 +71,9 @@ class AblateConfig:
     closed_loop_km: float = 1.0
     eval_workers: int = 0
     flow_stabilise: bool = True  # ATN rows with flow: median-subtracted (False: the paper's raw)
+    # A run whose weights every ATN row starts from (`atn-data pretrain`'s SegNet and backbone,
+    # as the paper pretrains SegNet before fine-tuning); None: from scratch.
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.rows) - set(ROW_KEYS)
@@ -108,6 +111,13 @@ def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConf
             f"trained with side cameras {stored:g} deg, asked {asked:g}: pick another --out "
             "or pass --side-cameras to match",
         )
+    had_init, want_init = config["train"].get("init_from"), tcfg.init_from
+    if model.model == "atn" and (had_init or None) != (want_init or None):
+        raise BadInputError(
+            run,
+            f"trained from {had_init or 'scratch'}, asked {want_init or 'scratch'}: pick "
+            "another --out or pass the same --init-from",
+        )
     had, want = _flow_kind(model_config_of_run(config["model"])), _flow_kind(model)
     if want is not None and had != want:
         raise BadInputError(
@@ -133,11 +143,13 @@ def _train_row(
     row: Row, shards: Path, run: Path, acfg: AblateConfig, track: Track, log: Callable
 ) -> None:
     model = row_model(row, acfg)
+    tcfg = replace(acfg.train)
+    if row.model.model == "atn" and acfg.init_from:
+        tcfg.init_from = acfg.init_from
     if _complete(run, acfg.train.epochs):
-        _check_reusable(run, shards, model, acfg.train)
+        _check_reusable(run, shards, model, tcfg)
         log(f"{row.name}: reusing {run}")
         return
-    tcfg = replace(acfg.train)
     if row.model.model == "atn" and row.model.backbone in ("vgg", "resnet") and acfg.pretrained:
         tcfg.pretrained = acfg.pretrained.get(row.model.backbone)
     resume = (run / ckpt.LAST).exists()
@@ -301,6 +313,7 @@ def markdown(table: dict[str, Any]) -> str:
         "nothing from the images scores about this.",
         f"Previous steering: {table['settings']['prev_steering']}.",
         *_closed_loop_note(table),
+        *init_note(table),
         f"Training: {table['settings']['training']}.",
     ]
     sides = sorted(
@@ -344,6 +357,17 @@ def _closed_loop_note(table: dict[str, Any]) -> list[str]:
     return [
         f"Closed loop: {km:g} km per track and row at the data's frame rate; one failure is "
         f"{10 / km:g} per 10 km."
+    ]
+
+
+def init_note(table: dict[str, Any]) -> list[str]:
+    """Where the ATN rows' weights started, when not from scratch."""
+    src = table["settings"].get("init_from")
+    if not src:
+        return []
+    return [
+        f"ATN rows start from the SegNet and backbone of {src} (`atn-data pretrain`, as the "
+        "paper pretrains SegNet before fine-tuning); NVIDIA from scratch."
     ]
 
 
@@ -395,6 +419,7 @@ def ablate(acfg: AblateConfig, track: Track = _no_track, log: Callable = lambda 
             f"batch {t.batch_size}, seed {t.seed}",
             "closed_loop_km": acfg.closed_loop_km,
             "pretrained": acfg.pretrained or {},
+            "init_from": acfg.init_from,
         },
         "paper": {k: PAPER[k] for k in acfg.rows},
     }

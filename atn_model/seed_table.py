@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from atn_model.ablate import CONSTANT_KEY, PAPER, _closed_loop_note
+from atn_model.ablate import CONSTANT_KEY, PAPER, _closed_loop_note, init_note
 from atn_model.evaluate import SIM_TRACKS
 
 # The cells of a column that hold numbers (lists: train/test, or one per closed-loop track).
@@ -171,6 +171,7 @@ def markdown(table: dict[str, Any]) -> str:
         "closed loop on desert / suburb / mountain; Comma failures per 10 km by the "
         "recorded-data rule, test split.",
         *_closed_loop_note(table),
+        *init_note(table),
         f"Training per seed: {table['settings']['training']}.",
         "",
         "The paper's Table 1 (test RMSE; failures per 10 km):",

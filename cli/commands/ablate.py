@@ -113,6 +113,14 @@ def ablate_cmd(
             help="ATN rows get the paper's raw flow, not median-subtracted (see train --help).",
         ),
     ] = False,
+    init_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--init-from",
+            help="Run whose weights every ATN row starts from: `atn-data pretrain`'s SegNet "
+            "and backbone (as train --init-from). NVIDIA starts from scratch.",
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
     seeds: Annotated[
@@ -133,6 +141,7 @@ def ablate_cmd(
 
     Example: atn-data ablate --sim sim-shards --comma comma-shards --epochs 3 --out ablation
     Example: atn-data ablate --preset benchmark --sim bench/shards-sim --out bench/table
+    Example: atn-data pretrain --out pre && atn-data ablate --sim shards --init-from pre
     """
     from atn_model import seed_table
     from atn_model.ablate import PRESETS, ROW_KEYS, AblateConfig, ablate_seeds, column_of, markdown
@@ -177,6 +186,7 @@ def ablate_cmd(
             closed_loop_km=closed_loop_km,
             eval_workers=workers,
             flow_stabilise=not flow_raw,
+            init_from=str(init_from) if init_from else None,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
