@@ -63,7 +63,7 @@ def walk(
     for here, dirs, files in os.walk(root, followlinks=False):
         folder = Path(here)
         dirs.sort()
-        if _take_folder(folder, folder_kinds, scan):
+        if _take(folder, folder_kinds, scan):
             dirs[:] = []
             continue
         for name in [d for d in dirs if d.startswith(".")]:
@@ -78,25 +78,13 @@ def walk(
             if name.startswith("."):
                 scan.skip("hidden files", path)
                 continue
-            if not _take_file(path, file_kinds, scan):
+            if not _take(path, file_kinds, scan):
                 scan.skip(_skip_reason(path), path)
     return scan
 
 
-def _take_folder(folder: Path, kinds: list[FolderRecogniser], scan: TreeScan) -> bool:
-    for recognise in kinds:
-        try:
-            jobs = recognise(folder)
-        except BadInputError as exc:
-            scan.errors.append(exc)
-            return True
-        if jobs is not None:
-            scan.jobs.extend(jobs)
-            return True
-    return False
-
-
-def _take_file(path: Path, kinds: list[FileRecogniser], scan: TreeScan) -> bool:
+def _take(path: Path, kinds: list[FolderRecogniser] | list[FileRecogniser], scan: TreeScan) -> bool:
+    """Give `path` (a folder or a file) to the first recogniser that claims it; False: none."""
     for recognise in kinds:
         try:
             jobs = recognise(path)
