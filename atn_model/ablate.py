@@ -312,7 +312,7 @@ def markdown(table: dict[str, Any]) -> str:
         f"{CONSTANT_NAME}: always steers the train split's mean angle; a model that learnt "
         "nothing from the images scores about this.",
         f"Previous steering: {table['settings']['prev_steering']}.",
-        *_closed_loop_note(table),
+        *closed_loop_note(table),
         *init_note(table),
         f"Training: {table['settings']['training']}.",
     ]
@@ -349,7 +349,7 @@ def markdown(table: dict[str, Any]) -> str:
     return "\n".join(lines + notes) + "\n"
 
 
-def _closed_loop_note(table: dict[str, Any]) -> list[str]:
+def closed_loop_note(table: dict[str, Any]) -> list[str]:
     """How far each closed-loop figure was driven, so one failure's weight is plain."""
     km = table["settings"].get("closed_loop_km")
     if "sim" not in table["columns"] or not km:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from atn_model.ablate import CONSTANT_KEY, PAPER, _closed_loop_note, init_note
+from atn_model.ablate import CONSTANT_KEY, PAPER, closed_loop_note, init_note
 from atn_model.evaluate import SIM_TRACKS
 
 # The cells of a column that hold numbers (lists: train/test, or one per closed-loop track).
@@ -66,7 +66,7 @@ def combine(tables: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
         "seeds": list(seeds),
         "columns": first["columns"],
         "rows": rows,
-        "settings": {**first["settings"], "training": first["settings"]["training"]},
+        "settings": dict(first["settings"]),
         "paper": first.get("paper", {}),
         "per_seed": [f"seed-{s}/table.json" for s in seeds],
     }
@@ -170,7 +170,7 @@ def markdown(table: dict[str, Any]) -> str:
         "seed-N/table.md). RMSE and MCE in degrees, train / test; simulator failures per 10 km "
         "closed loop on desert / suburb / mountain; Comma failures per 10 km by the "
         "recorded-data rule, test split.",
-        *_closed_loop_note(table),
+        *closed_loop_note(table),
         *init_note(table),
         f"Training per seed: {table['settings']['training']}.",
         "",

@@ -48,6 +48,12 @@ class ClosedLoopResult:
         )
 
 
+def road_needed_m(distance_m: float) -> float:
+    """Road to generate for driving `distance_m`: resets skip road (reset_gap_m each), so a
+    policy that fails every 30 m needs twice the distance, and some to spare."""
+    return 2.0 * distance_m + 2000.0
+
+
 def default_camera(track: str) -> str:
     """The camera a policy trained on that track's source sees: comma's on the highway."""
     return "comma" if track == "highway" else "center"
@@ -80,9 +86,8 @@ def run_closed_loop(
         raise ValueError(f"kinematics must be one of {', '.join(KINEMATICS)}, not {kinematics!r}")
     camera = camera or default_camera(track)
     target_m = distance_km * 1000.0
-    # Resets skip road (reset_gap_m each): a policy that fails every 30 m needs twice the road.
     sim = Simulation(
-        track, seed, length_m=start_s + 2.0 * target_m + 2000.0, start_s=start_s, night=night
+        track, seed, length_m=start_s + road_needed_m(target_m), start_s=start_s, night=night
     )
     if hasattr(policy, "reset"):
         policy.reset()

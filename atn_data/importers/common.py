@@ -196,14 +196,7 @@ def is_current(output: Path, source_files: list[dict[str, object]], options: Imp
 def encode_planes(chw_rgb: np.ndarray, options: ImportOptions) -> bytes:
     """Encode one channels-first RGB frame once, as the recording will keep it. Merging the
     planes in BGR order is one SIMD pass, where transpose + cvtColor would be two strided ones."""
-    bgr = cv2.merge((chw_rgb[2], chw_rgb[1], chw_rgb[0]))
-    if options.image_format == "png":
-        ok, buf = cv2.imencode(".png", bgr)
-    else:
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, options.jpeg_quality])
-    if not ok:
-        raise RuntimeError("OpenCV failed to encode a frame")
-    return buf.tobytes()
+    return encode_bgr(cv2.merge((chw_rgb[2], chw_rgb[1], chw_rgb[0])), options)
 
 
 def encode_bgr(bgr: np.ndarray, options: ImportOptions) -> bytes:

@@ -36,12 +36,12 @@ def _socket_url(address: str) -> str:
 def _connect(
     url: str, track: str, frames: int | None, km: float | None, seed: int, culture: str, fps: float
 ) -> None:
+    from atn_sim.closed_loop import road_needed_m
     from atn_sim.simulation import Simulation
     from atn_sim.udacity.client import SimCar, UnityClient
 
     target_m = None if km is None else km * 1000.0
-    # as in-process: resets skip road, so a policy that fails often needs up to twice the road
-    sim = Simulation(track=track, seed=seed, length_m=max(2.0 * (target_m or 0.0) + 2000.0, 3000.0))
+    sim = Simulation(track=track, seed=seed, length_m=max(road_needed_m(target_m or 0.0), 3000.0))
     client = UnityClient(SimCar(sim, 1.0 / fps), url, culture=culture)
     until = (
         None if target_m is None else (lambda: sim.distance_m >= target_m or sim.remaining_m <= 0)
