@@ -15,8 +15,8 @@ from typing import Any
 
 from atn_data import __version__
 from atn_data.layout import CAMERA_FRONT, Provenance, RecordingWriter
+from schemas.constants import MPH_TO_MPS
 
-MPH_TO_MPS = 0.44704
 SOURCE_FORMAT = "udacity-drive"
 
 
@@ -47,7 +47,7 @@ class DriveRecorder:
             clip_id=clip,
             units={
                 "steering": "deg road_wheel",
-                "speed": "m/s (telemetry mph x 0.44704)",
+                "speed": f"m/s (telemetry mph x {MPH_TO_MPS})",
                 "throttle": "telemetry AccelInput [0, 1]",
                 "brake": "[0, 1], from the previous command (telemetry carries none)",
                 "model_steering": "deg road_wheel, the policy's answer before clipping",

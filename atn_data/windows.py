@@ -25,21 +25,32 @@ from atn_data.errors import BadInputError
 from atn_data.flow import DisFlow
 from atn_data.layout import PROVENANCE
 from atn_data.reader import RecordingReader
+from schemas.constants import (
+    BUILTIN_SIM_SIDE_OFFSET_M,
+    FRAME_KEYS,
+    KEY_FLOW,
+    KEY_FRAMES,
+    KEY_KINEMATICS,
+    KEY_KINEMATICS_MASK,
+    KEY_LABELS,
+    KEY_LABELS_MASK,
+    KEY_LOG_TIME_NS,
+    KEY_PREV_STEERING,
+    KEY_SPEED_MPS,
+    KEY_STEERING,
+    KEY_WINDOW_FRAMES,
+    KINEMATICS_INPUTS,
+)
 
-KINEMATICS_INPUTS = ("accel_mps2", "speed_mps", "heading_deg", "curb_distance_m")
 CURB = KINEMATICS_INPUTS.index("curb_distance_m")
 FRAME_H, FRAME_W = 160, 320
 # Cameras a window can be read from (`ds.cameras()` codes): the front camera, then the side
 # cameras curation carries; a side camera's steering label is shifted by SIDE_SIGN * deg.
 CAMERAS = ("front", "left", "right")
 SIDE_SIGN = {"left": 1.0, "right": -1.0}  # left sees the car as moved left: steer right (+)
-# The built-in simulator mounts its side cameras this far beside the centre one
-# (atn_sim.camera.SIDE_CAMERA_OFFSET_M; docs/interfaces.md, "Simulator stepping API"); its
-# recordings are the ones with a ground-truth sidecar (provenance parameter `sidecar`).
-BUILTIN_SIM_SIDE_OFFSET_M = 0.8
+# The built-in simulator mounts its side cameras BUILTIN_SIM_SIDE_OFFSET_M beside the centre
+# one; its recordings are the ones with a ground-truth sidecar (provenance parameter `sidecar`).
 SPLITS = ("train", "test")
-# Keys of a run batch (`WindowDataset.run_batch`) that hold each frame once; the rest: per window.
-FRAME_KEYS = ("frames", "flow", "labels", "labels_mask")
 Sample = dict[str, np.ndarray]
 Augment = Callable[[Sample, np.random.Generator], Sample]
 
@@ -314,12 +325,12 @@ class WindowDataset:
         """Output arrays of the image-sized keys, for one window (lead ()) or a batch; `frames`
         per item instead of `window` (a run of windows)."""
         w = self.window if frames is None else frames
-        out = {"frames": np.empty((*lead, w, FRAME_H, FRAME_W, 3), np.uint8)}
+        out = {KEY_FRAMES: np.empty((*lead, w, FRAME_H, FRAME_W, 3), np.uint8)}
         if self.flow is not None:
-            out["flow"] = np.zeros((*lead, w, FRAME_H, FRAME_W, 2), np.float32)
+            out[KEY_FLOW] = np.zeros((*lead, w, FRAME_H, FRAME_W, 2), np.float32)
         if self.labels:
-            out["labels"] = np.zeros((*lead, w, FRAME_H, FRAME_W), np.uint8)
-            out["labels_mask"] = np.zeros((*lead, w), np.float32)
+            out[KEY_LABELS] = np.zeros((*lead, w, FRAME_H, FRAME_W), np.uint8)
+            out[KEY_LABELS_MASK] = np.zeros((*lead, w), np.float32)
         return out
 
     def _fill(self, i: int, out: Sample) -> Sample:
@@ -330,22 +341,22 @@ class WindowDataset:
 
     def _fill_rows(self, rows: np.ndarray, camera: str, out: Sample) -> Sample:
         """Consecutive rows of one segment, their images decoded into the arrays of `out`."""
-        frames = out["frames"]
+        frames = out[KEY_FRAMES]
         for j, row in enumerate(rows.tolist()):
             self.frame_into(row, frames[j], camera)
         sample: Sample = {
             **out,
-            "kinematics": self._kin[rows],
-            "kinematics_mask": self._kin_mask[rows],
-            "prev_steering": self._prev[rows],
-            "steering": self._steer[rows],
-            "speed_mps": self._speed[rows],
-            "log_time_ns": self._time[rows],
+            KEY_KINEMATICS: self._kin[rows],
+            KEY_KINEMATICS_MASK: self._kin_mask[rows],
+            KEY_PREV_STEERING: self._prev[rows],
+            KEY_STEERING: self._steer[rows],
+            KEY_SPEED_MPS: self._speed[rows],
+            KEY_LOG_TIME_NS: self._time[rows],
         }
         if self.flow is not None:
-            self._flow_into(rows, frames, out["flow"], camera)
+            self._flow_into(rows, frames, out[KEY_FLOW], camera)
         if self.labels and camera == "front":  # labels are pixel-aligned with the front only
-            self._labels_into(rows, out["labels"], out["labels_mask"])
+            self._labels_into(rows, out[KEY_LABELS], out[KEY_LABELS_MASK])
         if camera != "front":
             self._as_side_view(sample, camera)
         return sample
@@ -355,15 +366,15 @@ class WindowDataset:
         steering) shifted by the correction; the curb offset by the camera's mount when it is
         known, else marked absent."""
         shift = np.float32(SIDE_SIGN[camera] * self.side_cameras_deg)
-        sample["steering"] = sample["steering"] + shift
-        sample["prev_steering"] = sample["prev_steering"] + shift
-        kin, mask = sample["kinematics"].copy(), sample["kinematics_mask"].copy()
+        sample[KEY_STEERING] = sample[KEY_STEERING] + shift
+        sample[KEY_PREV_STEERING] = sample[KEY_PREV_STEERING] + shift
+        kin, mask = sample[KEY_KINEMATICS].copy(), sample[KEY_KINEMATICS_MASK].copy()
         if self.side_offset_m is None:
             kin[:, CURB], mask[:, CURB] = 0.0, 0.0
         else:  # left of the car is negative: the left camera sees the car `offset` further left
             moved = kin[:, CURB] - np.float32(SIDE_SIGN[camera] * self.side_offset_m)
             kin[:, CURB] = np.where(mask[:, CURB] > 0, moved, 0.0)
-        sample["kinematics"], sample["kinematics_mask"] = kin, mask
+        sample[KEY_KINEMATICS], sample[KEY_KINEMATICS_MASK] = kin, mask
 
     def _augmented(self, i: int, sample: Sample) -> Sample:
         """`sample` (window i, or the run that starts at window i) augmented as one: the same
@@ -441,13 +452,13 @@ class WindowDataset:
         places, at = [], 0
         for (_, count), part in zip(runs, parts, strict=True):
             places.append(at + np.arange(count)[:, None] + span[None, :])
-            at += len(part["frames"])
+            at += len(part[KEY_FRAMES])
         window_frames = np.concatenate(places).astype(np.int64)
         out: Sample = {}
         for key in parts[0]:
             cat = np.concatenate([p[key] for p in parts])
             out[key] = cat if key in FRAME_KEYS else cat[window_frames]
-        out["window_frames"] = window_frames
+        out[KEY_WINDOW_FRAMES] = window_frames
         return out
 
     # -- what a trainer and an evaluator need besides samples ---------------------------------

@@ -6,13 +6,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
+from schemas.constants import KINEMATICS_INPUTS
+
 Backbone = Literal["base", "vgg", "resnet"]
 Flow = Literal["dis", "learned", "none"]
 PrevSteering = Literal["teacher", "model"]
 
-# The window reader's kinematics columns (docs/interfaces.md, "Window reader"), in its order,
-# and the fixed scale that maps each to about [-1, 1] (the paper's Table 2 ranges).
-KINEMATICS_INPUTS = ("accel_mps2", "speed_mps", "heading_deg", "curb_distance_m")
+# The fixed scale that maps each of the window reader's kinematics columns (KINEMATICS_INPUTS,
+# in its order) to about [-1, 1] (the paper's Table 2 ranges).
 KINEMATICS_SCALE = (5.0, 27.0, 45.0, 2.0)
 PREV_STEERING_SCALE_DEG = 45.0
 # Per frame: 4 values + 4 presence masks + previous steering + its mask.

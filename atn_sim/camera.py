@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from schemas.constants import BUILTIN_SIM_SIDE_OFFSET_M
+
 WIDTH, HEIGHT = 320, 160
 
 
@@ -37,11 +39,10 @@ class Camera:
         return self.height / 2 - 0.5
 
 
-SIDE_CAMERA_OFFSET_M = 0.8
 UDACITY_CAMERAS = {
     "center": Camera(),
-    "left": Camera(lateral_m=-SIDE_CAMERA_OFFSET_M),
-    "right": Camera(lateral_m=SIDE_CAMERA_OFFSET_M),
+    "left": Camera(lateral_m=-BUILTIN_SIM_SIDE_OFFSET_M),
+    "right": Camera(lateral_m=BUILTIN_SIM_SIDE_OFFSET_M),
 }
 # comma's camera sits higher behind the windshield and sees less hood.
 COMMA_CAMERA = Camera(hfov_deg=58.0, height_m=1.25, pitch_deg=2.5, forward_m=1.6, hood_px=10.0)

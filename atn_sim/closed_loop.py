@@ -13,7 +13,7 @@ import numpy as np
 
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.control import PIController, telemetry_kinematics
-from atn_sim.udacity.protocol import MPH_TO_MPS
+from schemas.constants import MPH_TO_MPS
 
 Policy = Callable[[np.ndarray, dict], float]
 # What the policy is told besides the image: all the simulator knows, or the telemetry's speed.

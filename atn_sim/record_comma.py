@@ -21,7 +21,7 @@ import numpy as np
 from atn_sim.driver import Demonstrator
 from atn_sim.simulation import Simulation
 from atn_sim.track import stream_seed
-from atn_sim.vehicle import STEER_RATIO
+from schemas.constants import COMMA_STEER_RATIO
 
 LOG_HZ = 100
 CAMERA_HZ = 20
@@ -136,7 +136,7 @@ def _record(clip: CommaClip, cam_tmp: Path, progress) -> dict[str, np.ndarray]:
                 if progress is not None:
                     progress(1)
             st = sim.state
-            wheel = st.steering_deg * STEER_RATIO
+            wheel = st.steering_deg * COMMA_STEER_RATIO
             cols["steering_angle"][k] = round(wheel * 10.0)  # fixed point, 0.1 deg
             cols["steering_torque"][k] = (wheel - wheel_prev) / dt if k else 0.0  # a rate, deg/s
             wheel_prev = wheel

@@ -21,11 +21,11 @@ from atn_sim.driver import Demonstrator
 from atn_sim.simulation import SimState, Simulation
 from atn_sim.track import stream_seed
 from atn_sim.vehicle import MAX_STEER_DEG
+from schemas.constants import UNITY_MPH_PER_MPS
 
 SAMPLE_PERIOD_S = 0.0666666666666667  # CarController.Sample's WaitForSeconds
 FRAME_TIME_S = (0.008, 0.013)  # Unity frame times: a sample is taken on the next frame
 UNITY_JPEG_QUALITY = 75  # Texture2D.EncodeToJPG default
-MPH_PER_MPS = 2.23693629  # CarController.CurrentSpeed
 SIDECAR_HEADER = "image,heading_deg,curb_distance_m,accel_mps2,yaw_rate_dps,label\n"
 
 
@@ -139,7 +139,7 @@ def _record(clip, tmp: Path, final: Path, progress) -> tuple[list[str], list[str
                     net_float(st.steering_deg / MAX_STEER_DEG),
                     net_float(st.throttle),
                     net_float(st.brake),
-                    net_float(st.speed_mps * MPH_PER_MPS),
+                    net_float(st.speed_mps * UNITY_MPH_PER_MPS),
                 ]
             )
             + "\n"

@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.constants import MPH_TO_MPS
+
 KINDS = ("desert", "suburb", "mountain", "highway")
 DS_M = 1.0  # sample spacing of the centre line
-MPH = 0.44704  # metres per second in one mile per hour
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ SPECS: dict[str, RoadSpec] = {
         ego_lane=0,
         parking_m=0.0,
         shoulder_m=1.2,
-        speed_cap_mps=30 * MPH,
+        speed_cap_mps=30 * MPH_TO_MPS,
         lat_accel_mps2=2.2,
         heading_span_deg=110,
         tight_prob=0.2,
@@ -99,7 +100,7 @@ SPECS: dict[str, RoadSpec] = {
         ego_lane=0,
         parking_m=2.3,
         shoulder_m=0.0,
-        speed_cap_mps=30 * MPH,
+        speed_cap_mps=30 * MPH_TO_MPS,
         lat_accel_mps2=2.2,
         heading_span_deg=120,
     ),
@@ -120,7 +121,7 @@ SPECS: dict[str, RoadSpec] = {
         ego_lane=0,
         parking_m=0.0,
         shoulder_m=0.8,
-        speed_cap_mps=30 * MPH,
+        speed_cap_mps=30 * MPH_TO_MPS,
         lat_accel_mps2=2.6,
         heading_span_deg=150,
     ),

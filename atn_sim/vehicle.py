@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 WHEELBASE_M = 2.67  # comma's Acura ILX, also used for the Udacity car
 MAX_STEER_DEG = 25.0  # road-wheel limit of the Udacity simulator
-STEER_RATIO = 15.3  # steering-wheel degrees per road-wheel degree (comma's viewer)
 CAR_WIDTH_M = 1.8
 GRAVITY = 9.81
 

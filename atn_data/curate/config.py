@@ -6,7 +6,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-MPH_TO_MPS = 0.44704
+from schemas.constants import MPH_TO_MPS
+
 BALANCE_MODES = ("paper", "bins", "none")
 SPLIT_MODES = ("clip", "time")
 # The paper: 130k frames for training, 20k for testing.

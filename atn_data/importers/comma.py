@@ -37,8 +37,8 @@ from atn_data.importers.common import (
     make_provenance,
 )
 from atn_data.layout import CAMERA_FRONT, RecordingWriter
+from schemas.constants import COMMA_STEER_RATIO
 
-STEER_RATIO = 15.3  # comma's own viewer (view_steering_model.py) for the Acura ILX 2016
 REQUIRED_LOG_KEYS = ("times", "cam1_ptr", "steering_angle")
 # Log key -> (topic field). Any may be absent from a clip.
 OPTIONAL_LOG_KEYS = {
@@ -318,7 +318,7 @@ def _provenance(job, clip: _Clip, options, source_files, frame_times):
             "brake": "counts (brake_computer + brake_user)",
         },
         rates={"camera": cam_hz, "log": 100.0},
-        steer_ratio=STEER_RATIO,
+        steer_ratio=COMMA_STEER_RATIO,
         extra={
             "log_keys": sorted([*clip.required, *clip.optional]),
             "frames_in_X": int(clip.X.shape[0]),

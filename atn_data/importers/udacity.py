@@ -38,11 +38,11 @@ from atn_data.importers.common import (
     source_file_entry,
 )
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, LABELS, RecordingWriter
+from schemas.constants import MPH_TO_MPS
 
 LOG_NAME = "driving_log.csv"
 SIDECAR_NAME = "ground_truth.csv"
 STEERING_SCALE_DEG = 25.0  # normalised +-1 is +-25 degrees of road-wheel angle
-MPH_TO_MPS = 0.44704
 IMAGE_NAME = re.compile(
     r"^(center|left|right)_(\d{4})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{3})\.(jpg|png)$",
     re.IGNORECASE,

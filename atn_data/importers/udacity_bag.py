@@ -37,12 +37,11 @@ from atn_data.importers.common import (
     make_provenance,
 )
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
+from schemas.constants import LINCOLN_MKZ_STEER_RATIO
 
 STEERING_REPORT = "/vehicle/steering_report"
 IMU = "/vehicle/imu/data_raw"
 GPS = "/vehicle/gps/fix"
-# The Lincoln MKZ's steering ratio (dbw_mkz_twist_controller's default `steering_ratio`).
-STEER_RATIO = 14.8
 SWAPPED_DATE = "2016-10-25"
 PACIFIC_DAYLIGHT_S = -7 * 3600  # the bags were recorded in California, October: UTC-7
 IMU_HOLD_NS = 100_000_000  # an IMU sample older than this is not used for kinematics
@@ -278,7 +277,7 @@ def _provenance(job, options, source_files, front_times, types, counts, swapped)
             "time": "message header stamps (bag time where 0), ns",
         },
         rates=rates,
-        steer_ratio=STEER_RATIO,
+        steer_ratio=LINCOLN_MKZ_STEER_RATIO,
         extra=extra,
     )
 

@@ -44,6 +44,7 @@ from atn_sim.udacity.protocol import (
     format_n4,
     unity_object,
 )
+from schemas.constants import MPH_PER_MPS
 
 log = logging.getLogger("atn_sim.udacity.client")
 
@@ -64,9 +65,6 @@ class Car(Protocol):
     def advance(self) -> None:
         """Step the world by one telemetry period."""
         ...
-
-
-MPH_PER_MPS = 1 / 0.44704
 
 
 class SimCar:

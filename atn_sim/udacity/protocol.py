@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from schemas.constants import MPH_TO_MPS
+
 DEFAULT_PORT = 4567
 URL_PATH = "/socket.io/?EIO=4&transport=websocket"
 DEFAULT_URL = f"ws://127.0.0.1:{DEFAULT_PORT}{URL_PATH}"
@@ -32,7 +34,6 @@ ENGINE_OPEN, ENGINE_CLOSE, ENGINE_PING, ENGINE_PONG, ENGINE_MESSAGE = "0", "1", 
 SOCKET_CONNECT, SOCKET_DISCONNECT, SOCKET_EVENT = "0", "1", "2"
 
 MAX_STEER_DEG = 25.0  # the simulator's CarController.m_MaximumSteerAngle: normalised 1.0
-MPH_TO_MPS = 0.44704
 IMAGE_SHAPE = (160, 320, 3)
 TELEMETRY_FIELDS = ("steering_angle", "throttle", "speed", "image")
 # A 320x160 JPEG is 5-40 KB; anything far above is not a camera frame.

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from atn_sim import STYLES, Demonstrator, Simulation, run_closed_loop
-from atn_sim.track import KINDS, MPH
+from atn_sim.track import KINDS
 from atn_sim.vehicle import MAX_STEER_DEG, WHEELBASE_M, Car
+from schemas.constants import MPH_TO_MPS
 from tests.fixtures.seeds import seed
 
 
@@ -33,7 +34,7 @@ def test_speed_is_capped_at_30_mph_on_the_paper_tracks():
         st = sim.step(0.0, 1.0, 0.1)
         if st.off_lane:
             break
-    assert sim.state.speed_mps == pytest.approx(30 * MPH)
+    assert sim.state.speed_mps == pytest.approx(30 * MPH_TO_MPS)
 
 
 def test_state_reports_offset_heading_and_kinematics_with_schema_names():

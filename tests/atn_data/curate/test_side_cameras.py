@@ -237,10 +237,11 @@ def test_flow_is_computed_on_the_drawn_camera(shards):
 
 
 def test_known_mount_only_for_the_built_in_simulator(shards, tmp_path):
-    from atn_sim.camera import SIDE_CAMERA_OFFSET_M
+    from atn_sim.camera import UDACITY_CAMERAS
 
-    assert BUILTIN_SIM_SIDE_OFFSET_M == SIDE_CAMERA_OFFSET_M
-    assert known_side_offset_m(shards[0]) == SIDE_CAMERA_OFFSET_M
+    mount = UDACITY_CAMERAS["right"].lateral_m  # where the built-in simulator renders from
+    assert BUILTIN_SIM_SIDE_OFFSET_M == mount == -UDACITY_CAMERAS["left"].lateral_m
+    assert known_side_offset_m(shards[0]) == mount
     rec = write_udacity(tmp_path / "r.mcap", "desert-real-sim", [Phase(1)], labels=False)
     curate([rec], tmp_path / "s", CurateConfig(test_fraction=0))
     assert known_side_offset_m(tmp_path / "s") is None  # no sidecar: the real simulator's rig

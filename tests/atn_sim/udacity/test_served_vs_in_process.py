@@ -15,8 +15,8 @@ from atn_sim.closed_loop import run_closed_loop
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, UnityClient
 from atn_sim.udacity.control import telemetry_kinematics
-from atn_sim.udacity.protocol import MPH_TO_MPS
 from atn_sim.udacity.server import DriveConfig, Pilot, decode_frame
+from schemas.constants import MPH_TO_MPS
 from tests.fixtures.policies import LaneFollower
 from tests.fixtures.seeds import seed
 from tests.fixtures.serving import recordings_closed, url
