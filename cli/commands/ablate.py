@@ -13,7 +13,10 @@ from cli.common import console, track
 # The rows' keys as atn_model.ablate.ROW_KEYS names them, written out so that `--help` need not
 # import torch (tests/cli/test_startup.py checks that the two agree).
 ROW_KEYS_HELP = "nvidia, no-seg, no-lstm, no-flow, no-kinematics, base, vgg, resnet"
-# Defaults without a preset (atn_model.ablate.PRESETS holds the presets' own).
+# Defaults without a preset (atn_model.ablate.PRESETS holds the presets' own). Epochs: fewer
+# than train's (TrainConfig.epochs), as ablate trains every row. The distance is AblateConfig's,
+# as --out's and --freeze-segnet's are, written out so that `--help` need not import torch
+# (tests/cli/test_option_defaults.py checks that they agree); the others read TrainConfig.
 DEFAULT_EPOCHS, DEFAULT_CLOSED_LOOP_KM = 3, 1.0
 # PRESETS["benchmark"] in words (tests/atn_model/test_seed_table.py checks that they agree).
 BENCHMARK_HELP = (
@@ -73,7 +76,9 @@ def ablate_cmd(
     samples_per_epoch: Annotated[
         int | None, typer.Option("--samples-per-epoch", help="Cap windows drawn per epoch.")
     ] = None,
-    batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", help="Windows per batch.")
+    ] = TrainConfig.batch_size,
     rows: Annotated[
         str | None,
         typer.Option(
@@ -89,7 +94,7 @@ def ablate_cmd(
     ] = None,
     prev_steering: Annotated[
         str, typer.Option("--prev-steering", help="Training: model | teacher.")
-    ] = "model",
+    ] = TrainConfig.prev_steering,
     closed_loop_km: Annotated[
         float | None,
         typer.Option(
@@ -105,7 +110,7 @@ def ablate_cmd(
             help="As train --side-cameras, for every simulator row (default: train's default; "
             "0 disables).",
         ),
-    ] = None,
+    ] = TrainConfig.side_cameras_deg,
     flow_raw: Annotated[
         bool,
         typer.Option(
@@ -129,8 +134,12 @@ def ablate_cmd(
             "--freeze-segnet).",
         ),
     ] = False,
-    workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
+    workers: Annotated[
+        int, typer.Option("--workers", help="DataLoader worker processes.")
+    ] = TrainConfig.workers,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of everything random.")
+    ] = TrainConfig.seed,
     seeds: Annotated[
         str | None,
         typer.Option(

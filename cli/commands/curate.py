@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.progress import Progress, TaskID
 
-from atn_data.curate.config import DEFAULT_TEST_FRACTION, CurateConfig
+from atn_data.curate.config import CurateConfig
 from atn_data.errors import NoUsableInputError
 
 if TYPE_CHECKING:
@@ -50,21 +50,22 @@ def _patterns(values: list[str] | None) -> tuple[str, ...]:
     return tuple(p.strip() for v in values or [] for p in v.split(",") if p.strip())
 
 
+# Each option's default is CurateConfig's own (--test-clips: None, as its empty tuple).
 def curate_cmd(
     inputs: Annotated[list[Path], typer.Argument(help="MCAP recordings or folders of them.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the shards.")],
     min_speed: Annotated[
         float, typer.Option("--min-speed", help="Jam: slower than this (mph) ...")
-    ] = 10.0,
+    ] = CurateConfig.min_speed_mph,
     min_segment_s: Annotated[
         float, typer.Option("--min-segment-s", help="... for at least this long (s); also night.")
-    ] = 5.0,
+    ] = CurateConfig.min_segment_s,
     night_threshold: Annotated[
         float, typer.Option("--night-threshold", help="Night: mean luma (0-255) below this.")
-    ] = 60.0,
+    ] = CurateConfig.night_threshold,
     max_steer_deg: Annotated[
         float, typer.Option("--max-steer-deg", help="Invalid: |steering| above this (deg).")
-    ] = 90.0,
+    ] = CurateConfig.max_steer_deg,
     balance: Annotated[
         str,
         typer.Option(
@@ -72,13 +73,13 @@ def curate_cmd(
             help="paper (x10 >10 deg, x5 >5 deg) | bins (each occupied steering bin of 21 the "
             "same total weight) | none.",
         ),
-    ] = "paper",
+    ] = CurateConfig.balance,
     test_fraction: Annotated[
         float, typer.Option("--test-fraction", help="Share of kept frames for test.")
-    ] = DEFAULT_TEST_FRACTION,
+    ] = CurateConfig.test_fraction,
     split_by: Annotated[
         str, typer.Option("--split-by", help="clip (whole clips) | time (30 s blocks).")
-    ] = "clip",
+    ] = CurateConfig.split_by,
     test_clips: Annotated[
         list[str] | None,
         typer.Option(
@@ -87,8 +88,10 @@ def curate_cmd(
             "separate; overrides --test-fraction).",
         ),
     ] = None,
-    shard_frames: Annotated[int, typer.Option("--shard-frames", help="Frames per shard.")] = 5000,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the split.")] = 0,
+    shard_frames: Annotated[
+        int, typer.Option("--shard-frames", help="Frames per shard.")
+    ] = CurateConfig.shard_frames,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the split.")] = CurateConfig.seed,
     side_cameras: Annotated[
         bool,
         typer.Option(
@@ -96,7 +99,7 @@ def curate_cmd(
             help="Carry the left and right cameras where recordings have them (train "
             "--side-cameras uses them; about 3x the shard bytes).",
         ),
-    ] = True,
+    ] = CurateConfig.side_cameras,
     overwrite: Annotated[
         bool,
         typer.Option(

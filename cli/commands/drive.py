@@ -72,6 +72,8 @@ def _stop_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+# --speed is DriveConfig's speed_mph, written out so that `--help` need not import the server
+# (OpenCV); tests/cli/test_option_defaults.py checks that they agree.
 def drive(
     run: Annotated[
         Path, typer.Argument(help="Training run folder (config.json, model.safetensors).")

@@ -80,6 +80,8 @@ def _show_reliance(report: dict[str, Any]) -> None:
     console.print(table)
 
 
+# The defaults are EvalConfig's, written out so that `--help` need not import torch
+# (atn_model.evaluate); tests/cli/test_option_defaults.py checks that they agree.
 def evaluate_cmd(
     run: Annotated[Path, typer.Argument(help="Run folder (atn-data train --out).")],
     shards: Annotated[Path, typer.Argument(help="Curated shards folder.")],

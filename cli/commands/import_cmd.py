@@ -31,6 +31,8 @@ if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when impo
     from atn_data.importers import Discovery, ImportJob, ImportResult
 
 DONKEY_MAX_ANGLE_DEG = 25.0  # atn_data.importers.common.DONKEY_MAX_ANGLE_DEG (checked in tests)
+# --image-format, --jpeg-quality and --keep-resolution default to ImportOptions' fields, written
+# out as that one is, so that `--help` need not import OpenCV (tests/cli/test_option_defaults.py).
 
 
 def _found(found: Discovery) -> None:

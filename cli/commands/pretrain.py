@@ -14,6 +14,8 @@ from cli.common import NAME, NUMBER, console, table, track
 
 # atn_sim.segmentation_set.DEFAULT_FRAMES / DEFAULT_HELDOUT_PER_KIND, written out so that
 # `--help` need not import the simulator; tests/cli/test_pretrain.py checks that they agree.
+# So are the other defaults of PretrainConfig's fields (atn_model.pretrain imports torch):
+# tests/cli/test_option_defaults.py checks them. --backbone and --flow-stabilise read ModelConfig.
 DEFAULT_FRAMES = 2400
 DEFAULT_HELDOUT_PER_KIND = 48
 # Classes of schemas/segmentation_classes.json in the per-class table, short enough for 80
@@ -48,14 +50,14 @@ def pretrain_cmd(
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
     backbone: Annotated[
         str, typer.Option("--backbone", help="ATN's CNN the weights are for: base | vgg | resnet.")
-    ] = "base",
+    ] = ModelConfig.backbone,
     no_flow: Annotated[
         bool, typer.Option("--no-flow", help="For an ATN without optical flow (train --no-flow).")
     ] = False,
     flow_stabilise: Annotated[
         bool,
         typer.Option("--flow-stabilise/--flow-raw", help="As train: the flow the backbone sees."),
-    ] = True,
+    ] = ModelConfig.flow_stabilise,
     train_backbone: Annotated[
         bool,
         typer.Option(

@@ -21,17 +21,23 @@ def _log(line: str) -> None:
     console.print(line, highlight=False, markup=False, soft_wrap=True)
 
 
+# Each option's default is ModelConfig's or TrainConfig's own. The --no-* switches are off (each
+# part on, as ModelConfig builds it); --pretrained and --init-from: None, no file.
 def train_cmd(
     shards: Annotated[Path, typer.Argument(help="Curated shards folder (atn-data curate --out).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Run folder to write.")],
-    model: Annotated[str, typer.Option("--model", help="atn | nvidia (PilotNet).")] = "atn",
-    epochs: Annotated[int, typer.Option("--epochs", "-e", help="Epochs to train.")] = 5,
+    model: Annotated[
+        str, typer.Option("--model", help="atn | nvidia (PilotNet).")
+    ] = ModelConfig.model,
+    epochs: Annotated[
+        int, typer.Option("--epochs", "-e", help="Epochs to train.")
+    ] = TrainConfig.epochs,
     backbone: Annotated[
         str, typer.Option("--backbone", help="ATN's CNN: base (PilotNet's) | vgg | resnet.")
-    ] = "base",
+    ] = ModelConfig.backbone,
     flow: Annotated[
         str, typer.Option("--flow", help="dis (OpenCV, from the reader) | learned (FlowNetS).")
-    ] = "dis",
+    ] = ModelConfig.flow,
     flow_stabilise: Annotated[
         bool,
         typer.Option(
@@ -39,7 +45,7 @@ def train_cmd(
             help="Subtract each flow map's median (the car's own turning) before the CNN, so "
             "the model cannot copy the turn it is in; --flow-raw is the paper's flow.",
         ),
-    ] = True,
+    ] = ModelConfig.flow_stabilise,
     no_seg: Annotated[bool, typer.Option("--no-seg", help="ATN without segmentation.")] = False,
     no_lstm: Annotated[bool, typer.Option("--no-lstm", help="ATN without the LSTM.")] = False,
     no_flow: Annotated[bool, typer.Option("--no-flow", help="ATN without optical flow.")] = False,
@@ -53,8 +59,12 @@ def train_cmd(
             help="ATN without the previous steering input (kept: the other kinematics).",
         ),
     ] = False,
-    window: Annotated[int, typer.Option("--window", help="LSTM window w (frames).")] = 3,
-    batch_size: Annotated[int, typer.Option("--batch-size", help="Windows per batch.")] = 16,
+    window: Annotated[
+        int, typer.Option("--window", help="LSTM window w (frames).")
+    ] = ModelConfig.window,
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", help="Windows per batch.")
+    ] = TrainConfig.batch_size,
     run_length: Annotated[
         int,
         typer.Option(
@@ -63,13 +73,13 @@ def train_cmd(
             "frames windows share read and encoded once; 1: every window on its own.",
         ),
     ] = TrainConfig.run_length,
-    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = TrainConfig.lr,
     seg_weight: Annotated[
         float, typer.Option("--seg-weight", help="Weight of segmentation cross-entropy.")
-    ] = 0.5,
+    ] = TrainConfig.seg_weight,
     flow_weight: Annotated[
         float, typer.Option("--flow-weight", help="Weight of learned flow's error vs DIS.")
-    ] = 0.1,
+    ] = TrainConfig.flow_weight,
     prev_steering: Annotated[
         str,
         typer.Option(
@@ -77,15 +87,19 @@ def train_cmd(
             help="Previous-steering input in training: model (own predictions) | teacher "
             "(the human's). Evaluation always uses the model's own.",
         ),
-    ] = "model",
+    ] = TrainConfig.prev_steering,
     samples_per_epoch: Annotated[
         int | None, typer.Option("--samples-per-epoch", help="Cap windows drawn per epoch.")
-    ] = None,
+    ] = TrainConfig.samples_per_epoch,
     augment: Annotated[
         bool, typer.Option("--augment/--no-augment", help="Flip and brightness at load time.")
-    ] = True,
-    workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
-    device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda.")] = "auto",
+    ] = TrainConfig.augment,
+    workers: Annotated[
+        int, typer.Option("--workers", help="DataLoader worker processes.")
+    ] = TrainConfig.workers,
+    device: Annotated[
+        str, typer.Option("--device", help="auto | cpu | cuda.")
+    ] = TrainConfig.device,
     pretrained: Annotated[
         Path | None,
         typer.Option("--pretrained", help="ImageNet weights (safetensors, torchvision names)."),
@@ -100,7 +114,7 @@ def train_cmd(
             help="Keep SegNet as --init-from loaded it (e.g. atn-data pretrain's), so "
             "fine-tuning on one track's labels does not erase the classes that track lacks.",
         ),
-    ] = False,
+    ] = TrainConfig.freeze_segnet,
     side_cameras: Annotated[
         float | None,
         typer.Option(
@@ -111,7 +125,7 @@ def train_cmd(
             f"{DEFAULT_SIDE_CAMERAS_DEG:g} for simulator shards with side cameras, else off; "
             "0 disables; ignored for Comma shards.",
         ),
-    ] = None,
+    ] = TrainConfig.side_cameras_deg,
     side_offset_m: Annotated[
         float | None,
         typer.Option(
@@ -119,9 +133,11 @@ def train_cmd(
             help="Side cameras' lateral mount (m), to shift the curb-distance input of side "
             "views. Default: known for the built-in simulator (0.8), else that input is masked.",
         ),
-    ] = None,
+    ] = TrainConfig.side_offset_m,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of everything random.")
+    ] = TrainConfig.seed,
 ) -> None:
     """Train the Auxiliary Task Network or NVIDIA's PilotNet on curated shards.
 
