@@ -9,7 +9,7 @@ DataLoader workers; torch is never imported.
 
 from __future__ import annotations
 
-import json
+import copy
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -20,13 +20,10 @@ import numpy as np
 import polars as pl
 import simplejpeg
 
-from atn_data.curate.manifest import read_manifest
 from atn_data.errors import BadInputError
 from atn_data.flow import DisFlow
-from atn_data.layout import PROVENANCE
-from atn_data.reader import RecordingReader
+from atn_data.shard_set import SPLITS, ShardSet, segment_starts
 from schemas.constants import (
-    BUILTIN_SIM_SIDE_OFFSET_M,
     FRAME_KEYS,
     KEY_FLOW,
     KEY_FRAMES,
@@ -48,44 +45,8 @@ FRAME_H, FRAME_W = 160, 320
 # cameras curation carries; a side camera's steering label is shifted by SIDE_SIGN * deg.
 CAMERAS = ("front", "left", "right")
 SIDE_SIGN = {"left": 1.0, "right": -1.0}  # left sees the car as moved left: steer right (+)
-# The built-in simulator mounts its side cameras BUILTIN_SIM_SIDE_OFFSET_M beside the centre
-# one; its recordings are the ones with a ground-truth sidecar (provenance parameter `sidecar`).
-SPLITS = ("train", "test")
 Sample = dict[str, np.ndarray]
 Augment = Callable[[Sample, np.random.Generator], Sample]
-
-
-def _segment_starts(segment: np.ndarray) -> np.ndarray:
-    """Row index of the first row of each row's segment (segments are contiguous runs)."""
-    n = len(segment)
-    new = np.ones(n, dtype=bool)
-    new[1:] = segment[1:] != segment[:-1]
-    return np.maximum.accumulate(np.where(new, np.arange(n), 0)) if n else np.zeros(0, int)
-
-
-def known_side_offset_m(shards_dir: str | Path, split: str | None = "train") -> float | None:
-    """Lateral mount of the side cameras of the split's clips when the recordings say it: the
-    built-in simulator's (all clips recorded with its sidecar), else None (the real Udacity
-    simulator's rig is not documented)."""
-    root = Path(shards_dir)
-    m = read_manifest(root)
-    if split is not None:
-        m = m.filter(pl.col("split") == split)
-    firsts = m.filter(pl.col("left_length") + pl.col("right_length") > 0).unique(
-        "clip", keep="first", maintain_order=True
-    )
-    if firsts.is_empty():
-        return None
-    for shard in firsts["shard"].to_list():
-        with RecordingReader(root / shard) as rec:
-            params = rec.metadata().get(PROVENANCE, {}).get("parameters", "{}")
-        try:
-            sidecar = json.loads(params).get("sidecar") is True
-        except (ValueError, AttributeError):
-            sidecar = False
-        if not sidecar:
-            return None
-    return BUILTIN_SIM_SIDE_OFFSET_M
 
 
 def _decode(buf: bytes, flags: int) -> np.ndarray:
@@ -109,7 +70,7 @@ class WindowDataset:
 
     def __init__(
         self,
-        shards_dir: str | Path,
+        shards_dir: str | Path | ShardSet,
         split: str | None = "train",
         window: int = 3,
         flow: bool | DisFlow = False,
@@ -125,7 +86,8 @@ class WindowDataset:
             raise ValueError("side_cameras_deg must be >= 0 (0: front camera only)")
         if split is not None and split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS} or None (all rows)")
-        self.root = Path(shards_dir)
+        shards = ShardSet.of(shards_dir)
+        self.root = shards.root
         self.split = split
         self.window = window
         self.flow = flow if isinstance(flow, DisFlow) else (DisFlow() if flow else None)
@@ -136,18 +98,12 @@ class WindowDataset:
         self.side_offset_m = None if side_offset_m is None else float(side_offset_m)
         self.epoch = 0
         self._camera_draw: tuple[int, np.ndarray, np.ndarray] | None = None
-        m = read_manifest(self.root)
-        if split is not None:
-            m = m.filter(pl.col("split") == split)
-        self._load(m)
+        self.steering_frame: str = shards.steering_frame(split)
+        self._load(shards.rows(split))
         self._fds: dict[int, int] = {}
         self._pid: int | None = None
 
     def _load(self, m: pl.DataFrame) -> None:
-        frames = m["steering_frame"].unique().to_list()
-        if len(frames) > 1:
-            raise BadInputError(self.root, f"manifest mixes steering frames {sorted(frames)}")
-        self.steering_frame: str = frames[0] if frames else ""
         self.shards: list[str] = sorted(m["shard"].unique().to_list())
         lookup = {name: i for i, name in enumerate(self.shards)}
         self._shard = np.asarray([lookup[s] for s in m["shard"].to_list()], dtype=np.int32)
@@ -167,7 +123,7 @@ class WindowDataset:
         self._prev = m["prev_steering_deg"].fill_null(0.0).to_numpy().astype(np.float32)
         self._speed = m["speed_mps"].fill_null(0.0).to_numpy().astype(np.float32)
         self._time = m["log_time_ns"].to_numpy()
-        self._start = _segment_starts(m["segment"].to_numpy())
+        self._start = segment_starts(m["segment"].to_numpy())
         rows = np.arange(m.height)
         self._ends = rows[rows - self._start + 1 >= self.window]
         self.weights: np.ndarray = m["weight"].to_numpy()[self._ends].astype(np.float64)
@@ -183,6 +139,14 @@ class WindowDataset:
         clips = m["clip"].to_numpy()
         self.clips: list[str] = clips[self._ends].tolist()
         self._manifest = m
+
+    def plain(self) -> WindowDataset:
+        """The same windows from the front camera, unaugmented (what validation scores),
+        sharing this reader's arrays rather than reading the manifest again."""
+        other = copy.copy(self)
+        other.augment, other.side_cameras_deg, other.side_offset_m = None, 0.0, None
+        other._camera_draw, other._fds, other._pid = None, {}, None
+        return other
 
     def _whole_window(self, has: np.ndarray) -> np.ndarray:
         """Per window: True where `has` holds for all of its rows."""

@@ -17,12 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from atn_data.errors import BadInputError
-from atn_data.windows import WindowDataset
+from atn_data.progress import Progress, no_progress
+from atn_data.run_folder import RunFolder, RunRecord
+from atn_data.shard_set import ShardSet
 from atn_model import checkpoint as ckpt
 from atn_model import reproducibility
 from atn_model.config import ModelConfig, TrainConfig, model_config_of_run
 from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate, evaluate_constant
-from atn_model.train import Track, _no_track, frame_rate_hz, side_cameras, train
+from atn_model.train import side_cameras, train
 
 
 @dataclass(frozen=True)
@@ -86,7 +88,7 @@ class AblateConfig:
 
 def column_of(shards: Path) -> str:
     """Which Table 1 column shards belong to, by their steering frame."""
-    frame = WindowDataset(shards, split=None, window=1).steering_frame
+    frame = ShardSet.of(shards).steering_frame()
     if frame == "road_wheel":
         return "sim"
     if frame == "steering_wheel":
@@ -96,17 +98,17 @@ def column_of(shards: Path) -> str:
 
 def _complete(run: Path, epochs: int) -> bool:
     try:
-        cfg = ckpt.read_run_config(run)
+        record = RunRecord.read(run)
     except BadInputError:
         return False
-    return bool(cfg.get("weights")) and int(cfg.get("epochs_done", 0)) >= epochs
+    return bool(record.weights) and record.epochs_done >= epochs
 
 
-def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConfig) -> None:
+def _check_reusable(run: Path, shards: ShardSet, model: ModelConfig, tcfg: TrainConfig) -> None:
     """A finished row is reused only if it was trained with the side-camera correction and the
     flow asked now (runs from before either option had none / raw flow)."""
-    config = ckpt.read_run_config(run)
-    stored = config["train"].get("side_cameras_deg") or 0.0
+    record = RunRecord.read(run)
+    stored = record.train.get("side_cameras_deg") or 0.0
     asked = side_cameras(shards, tcfg).deg
     if abs(float(stored) - asked) > 1e-9:
         raise BadInputError(
@@ -114,14 +116,14 @@ def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConf
             f"trained with side cameras {stored:g} deg, asked {asked:g}: pick another --out "
             "or pass --side-cameras to match",
         )
-    had_init, want_init = config["train"].get("init_from"), tcfg.init_from
+    had_init, want_init = record.train.get("init_from"), tcfg.init_from
     if model.model == "atn" and (had_init or None) != (want_init or None):
         raise BadInputError(
             run,
             f"trained from {had_init or 'scratch'}, asked {want_init or 'scratch'}: pick "
             "another --out or pass the same --init-from",
         )
-    had_frozen = bool(config["train"].get("freeze_segnet"))
+    had_frozen = bool(record.train.get("freeze_segnet"))
     if had_frozen != tcfg.freeze_segnet:
         raise BadInputError(
             run,
@@ -129,7 +131,7 @@ def _check_reusable(run: Path, shards: Path, model: ModelConfig, tcfg: TrainConf
             f"{'frozen' if tcfg.freeze_segnet else 'fine-tuned'}: pick another --out or "
             f"{'pass' if had_frozen else 'leave out'} --freeze-segnet",
         )
-    had, want = _flow_kind(model_config_of_run(config["model"])), _flow_kind(model)
+    had, want = _flow_kind(model_config_of_run(record.model)), _flow_kind(model)
     if want is not None and had != want:
         raise BadInputError(
             run,
@@ -151,7 +153,7 @@ def row_model(row: Row, acfg: AblateConfig) -> ModelConfig:
 
 
 def _train_row(
-    row: Row, shards: Path, run: Path, acfg: AblateConfig, track: Track, log: Callable
+    row: Row, shards: ShardSet, run: Path, acfg: AblateConfig, track: Progress, log: Callable
 ) -> None:
     model = row_model(row, acfg)
     tcfg = replace(acfg.train)
@@ -164,13 +166,13 @@ def _train_row(
         return
     if row.model.model == "atn" and row.model.backbone in ("vgg", "resnet") and acfg.pretrained:
         tcfg.pretrained = acfg.pretrained.get(row.model.backbone)
-    resume = (run / ckpt.LAST).exists()
+    resume = RunFolder(run).last.exists()
     log(f"{row.name}: training into {run}" + (" (resuming)" if resume else ""))
     train(shards, run, model, tcfg, resume=resume, track=track, log=log)
 
 
 def _eval_row(
-    run: Path, shards: Path, split: str, closed: bool, acfg: AblateConfig, track: Track
+    run: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig, track: Progress
 ) -> dict[str, Any]:
     path = run / f"ablate-eval-{split}.json"
     key = {
@@ -178,8 +180,8 @@ def _eval_row(
         "closed_loop": closed,
         "closed_loop_km": acfg.closed_loop_km,
         "seed": acfg.train.seed,
-        "shards": str(shards),
-        "weights": ckpt.read_run_config(run).get("weights"),
+        "shards": str(shards.root),
+        "weights": RunRecord.read(run).weights,
     }
     previous = _load_json(path)
     if previous is not None and previous.get("ablate_key") == key:
@@ -208,12 +210,12 @@ def _cell(report: dict[str, Any]) -> tuple[float | None, float | None, float | N
     return o["rmse_deg"], o["mce_deg"], o["failures_per_10km"]
 
 
-def _eval_constant(folder: Path, shards: Path, split: str, closed: bool, acfg: AblateConfig):
+def _eval_constant(folder: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig):
     """The constant predictor's report on a split, reused while data and settings hold."""
     path = folder / f"ablate-eval-{split}.json"
-    hz = frame_rate_hz(WindowDataset(shards, split="train", window=1)) or 10.0
+    hz = shards.frame_rate_hz("train") or 10.0
     key = {"split": split, "closed_loop": closed, "closed_loop_km": acfg.closed_loop_km}
-    key.update({"seed": acfg.train.seed, "shards": str(shards), "control_hz": hz})
+    key.update({"seed": acfg.train.seed, "shards": str(shards.root), "control_hz": hz})
     previous = _load_json(path)
     if previous is not None and previous.get("ablate_key") == key:
         return previous
@@ -244,9 +246,10 @@ def _entry(train_rep: dict[str, Any], test_rep: dict[str, Any], column: str) -> 
 
 
 def run_column(
-    column: str, shards: Path, acfg: AblateConfig, track: Track, log: Callable
+    column: str, shards: Path | ShardSet, acfg: AblateConfig, track: Progress, log: Callable
 ) -> dict[str, dict[str, Any]]:
     """Train and evaluate every selected row on one dataset, after the constant predictor."""
+    shards = ShardSet.of(shards)
     folder = acfg.out / "runs" / column / CONSTANT_KEY
     test_rep = _eval_constant(folder, shards, "test", column == "sim", acfg)
     constant = _entry(_eval_constant(folder, shards, "train", False, acfg), test_rep, column)
@@ -260,11 +263,11 @@ def run_column(
         test_rep = _eval_row(run, shards, "test", column == "sim", acfg, track)
         entry = {"run": str(run), **_entry(train_rep, test_rep, column)}
         entry["prev_steering"] = test_rep["prev_steering"]
-        config = ckpt.read_run_config(run)
-        entry["pretrained"] = config.get("init", {}).get("pretrained", {}).get("source")
-        entry["params"] = config.get("params")
-        entry["side_cameras_deg"] = config.get("side_cameras", {}).get("deg", 0.0)
-        flow = _flow_kind(model_config_of_run(config["model"]))
+        record = RunRecord.read(run)
+        entry["pretrained"] = record.pretrained_source
+        entry["params"] = record.params
+        entry["side_cameras_deg"] = record.side_cameras_deg
+        flow = _flow_kind(model_config_of_run(record.model))
         if flow is not None:
             entry["flow"] = flow
         results[row.key] = entry
@@ -407,7 +410,9 @@ def _order(table: dict[str, Any], column: str) -> str | None:
     )
 
 
-def ablate(acfg: AblateConfig, track: Track = _no_track, log: Callable = lambda s: None) -> dict:
+def ablate(
+    acfg: AblateConfig, track: Progress = no_progress, log: Callable = lambda s: None
+) -> dict:
     """Run the selected rows on the given datasets; write table.md and table.json to `out`."""
     if acfg.sim is None and acfg.comma is None:
         raise BadInputError(acfg.out, "give simulator shards (--sim) and/or Comma shards (--comma)")
@@ -465,7 +470,7 @@ PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2)
 
 
 def ablate_seeds(
-    acfg: AblateConfig, seeds: tuple[int, ...], track: Track = _no_track, log: Callable = print
+    acfg: AblateConfig, seeds: tuple[int, ...], track: Progress = no_progress, log: Callable = print
 ) -> dict:
     """`ablate` once per seed into out/seed-N, then the mean±sd table into out (one seed:
     `ablate` itself, into out)."""

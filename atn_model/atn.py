@@ -18,6 +18,7 @@ from atn_model import preprocess
 from atn_model.backbones import Backbone
 from atn_model.config import KINEMATICS_DIM, ModelConfig
 from atn_model.flownet import FlowNetSimple
+from atn_model.normalisation import Normalisation
 from atn_model.nvidia import mlp
 from atn_model.segnet import SegNet
 
@@ -25,9 +26,10 @@ from atn_model.segnet import SegNet
 class ATN(nn.Module):
     """The network of the paper's Fig. 1, every auxiliary part switchable by `ModelConfig`."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, norm: Normalisation | None = None) -> None:
         super().__init__()
         self.cfg = cfg
+        self.norm = norm if norm is not None else Normalisation()
         self.imagenet = cfg.backbone in ("vgg", "resnet")
         self.segnet = SegNet(3, schemas.NUM_CLASSES, cfg.seg_width) if cfg.seg else None
         self.flownet = FlowNetSimple(cfg.flow_width) if cfg.flow == "learned" else None
@@ -46,8 +48,8 @@ class ATN(nn.Module):
         # can be (`upsampled_conv`); False computes it as written (the tests compare the two).
         self.fuse_upsampling = True
         self.segnet_frozen = False  # `freeze_segnet`: SegNet stays in eval mode while training
-        self.register_buffer("kin_center", torch.tensor(cfg.kin_center), persistent=False)
-        self.register_buffer("kin_scale", torch.tensor(cfg.kin_scale), persistent=False)
+        self.register_buffer("kin_center", torch.tensor(self.norm.kin_center), persistent=False)
+        self.register_buffer("kin_scale", torch.tensor(self.norm.kin_scale), persistent=False)
 
     def freeze_segnet(self) -> None:
         """Hold SegNet as it is: no gradients, batch-norm statistics unchanged."""
@@ -160,7 +162,13 @@ class ATN(nn.Module):
         if not self.cfg.prev_steering_input:
             prev_mask = torch.zeros_like(prev_mask)  # seen as absent, as kinematics dropout does
         return preprocess.kinematics_vector(
-            kin, kin_mask, prev, prev_mask, self.kin_center, self.kin_scale, self.cfg.prev_scale_deg
+            kin,
+            kin_mask,
+            prev,
+            prev_mask,
+            self.kin_center,
+            self.kin_scale,
+            self.norm.prev_scale_deg,
         )
 
     def _angle(self, h: Tensor) -> Tensor:
@@ -362,12 +370,3 @@ def _nhwc(x: Tensor) -> Tensor:
 def _is_all(encoded: Tensor, n: int) -> bool:
     """`encoded` (sorted, unique) is 0..n-1: every frame, in order."""
     return len(encoded) == n and (n == 0 or int(encoded[-1]) == n - 1)
-
-
-def build_model(cfg: ModelConfig) -> nn.Module:
-    """The network a config names."""
-    if cfg.model == "nvidia":
-        from atn_model.nvidia import PilotNet
-
-        return PilotNet(cfg)
-    return ATN(cfg)

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load as st_load
@@ -17,15 +18,21 @@ from safetensors.torch import save as st_save
 from torch import Tensor, nn
 
 from atn_data.errors import BadCheckpointError, BadInputError
+from atn_data.run_folder import (
+    CONFIG,
+    LAST,
+    METRICS,
+    MODEL,
+    RUN_FORMAT,
+    TRAIN_STATE,
+    RunFolder,
+    RunRecord,
+    read_json,
+)
 from atn_data.safe_write import atomic_write
 from atn_model.config import ModelConfig, model_config_of_run
 
-CONFIG = "config.json"
-MODEL = "model.safetensors"
-LAST = "last.safetensors"
-TRAIN_STATE = "train_state.json"
-METRICS = "metrics.json"
-RUN_FORMAT = "atn-data-run/1"
+__all__ = ["CONFIG", "LAST", "METRICS", "MODEL", "RUN_FORMAT", "TRAIN_STATE", "read_json"]
 
 _PICKLE_MAGIC = (b"\x80", b"PK\x03\x04")  # pickle protocol >= 2; torch.save's zip archive
 
@@ -36,15 +43,6 @@ def sha256_bytes(data: bytes) -> str:
 
 def write_json(path: Path, obj: Any) -> None:
     atomic_write(path, (json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
-
-
-def read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise BadInputError(path, "no such file") from exc
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BadInputError(path, f"not valid JSON ({exc})") from exc
 
 
 def save_tensors(
@@ -98,19 +96,12 @@ def load_tensors(path: Path, expected_sha256: str | None) -> dict[str, Tensor]:
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:
     """config.json of a run folder, checked to be one."""
-    path = Path(run_dir) / CONFIG
-    if not Path(run_dir).is_dir():
-        raise BadInputError(run_dir, "no such run folder")
-    cfg = read_json(path)
-    if not isinstance(cfg, dict) or cfg.get("format") != RUN_FORMAT:
-        raise BadInputError(path, f"not a run config of this tool (format {RUN_FORMAT} expected)")
-    return cfg
+    return RunRecord.read(run_dir).raw
 
 
 def run_weights(run_dir: Path, name: str = MODEL) -> dict[str, Tensor]:
     """The weights file `name` of a run, verified against config.json's sha256."""
-    cfg = read_run_config(run_dir)
-    expected = cfg.get("weights", {}).get(name)
+    expected = RunRecord.read(run_dir).weights.get(name)
     if expected is None:
         raise BadCheckpointError(Path(run_dir) / name, "config.json records no sha256 for it")
     return load_tensors(Path(run_dir) / name, expected)
@@ -231,19 +222,21 @@ def load_run_model(
     run_dir: Path, device: str | torch.device = "cpu"
 ) -> tuple[nn.Module, ModelConfig, dict[str, Any]]:
     """The trained network of a run folder, weights verified, in eval mode, on `device` (`auto`:
-    CUDA when present, as training chooses)."""
-    from atn_model.atn import build_model
-    from atn_model.train import resolve_device
+    CUDA when present, as training chooses); its fitted normalisation is `model.norm`."""
+    from atn_model.devices import resolve_device
+    from atn_model.models import build_model
+    from atn_model.normalisation import normalisation_of_run
 
     if isinstance(device, str):
         device = resolve_device(device)
 
-    cfg = read_run_config(Path(run_dir))
+    record = RunRecord.read(Path(run_dir))
     try:
-        mcfg = model_config_of_run(cfg["model"])
+        mcfg = model_config_of_run(record.raw["model"])
+        norm = normalisation_of_run(record)
     except (KeyError, TypeError, ValueError) as exc:
         raise BadInputError(Path(run_dir) / CONFIG, f"model config unreadable ({exc})") from exc
-    model = build_model(mcfg)
+    model = build_model(mcfg, norm)
     tensors = run_weights(Path(run_dir))
     try:
         model.load_state_dict(tensors, strict=True)
@@ -253,4 +246,75 @@ def load_run_model(
             Path(run_dir) / MODEL, f"weights do not fit the model config.json describes ({first})"
         ) from exc
     model.to(device).eval()
-    return model, mcfg, cfg
+    return model, mcfg, record.raw
+
+
+# -- the resume point -------------------------------------------------------------------------
+
+Plateau = torch.optim.lr_scheduler.ReduceLROnPlateau
+# What of ReduceLROnPlateau's state a resume needs (the rest is its settings, set again).
+_SCHEDULER_KEYS = ("best", "num_bad_epochs", "cooldown_counter", "last_epoch", "_last_lr")
+
+
+@dataclass
+class TrainState:
+    """Everything a resumed run needs to go on as if it never stopped (nanoGPT's one
+    checkpoint dict): weights, Adam's moments and the scheduler in last.safetensors and
+    train_state.json, the torch RNG with them."""
+
+    model: nn.Module
+    opt: torch.optim.Optimizer
+    sched: Plateau
+
+    def save(self, run: Path, epoch: int) -> None:
+        """The resume point after `epoch`: tensors in safetensors, the rest in JSON."""
+        folder = RunFolder(Path(run))
+        tensors = {f"model/{k}": v for k, v in unwrap(self.model).state_dict().items()}
+        opt_tensors, groups = self._optimizer_tensors()
+        tensors.update(opt_tensors)
+        tensors["rng/torch"] = torch.get_rng_state()
+        sha = save_tensors(folder.last, tensors)
+        state = {
+            "epoch": epoch,
+            "sha256": sha,
+            "param_groups": groups,
+            "scheduler": self._scheduler_state(),
+        }
+        write_json(folder.train_state, state)
+
+    def load(self, run: Path) -> int:
+        """Restore the resume point; returns the epoch to start from."""
+        folder = RunFolder(Path(run))
+        state = read_json(folder.train_state)
+        tensors = load_tensors(folder.last, state["sha256"])
+        model_sd = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
+        unwrap(self.model).load_state_dict(model_sd)
+        self._restore_optimizer(tensors, state["param_groups"])
+        sd = self.sched.state_dict()
+        sd.update(state["scheduler"])
+        self.sched.load_state_dict(sd)
+        torch.set_rng_state(tensors["rng/torch"])
+        return int(state["epoch"]) + 1
+
+    def _optimizer_tensors(self) -> tuple[dict[str, Tensor], list[dict]]:
+        sd = self.opt.state_dict()
+        tensors = {}
+        for pid, state in sd["state"].items():
+            for name, value in state.items():
+                tensors[f"optimizer/{pid}/{name}"] = torch.as_tensor(value)
+        return tensors, sd["param_groups"]
+
+    def _restore_optimizer(self, tensors: dict[str, Tensor], groups: list) -> None:
+        state: dict[int, dict[str, Tensor]] = {}
+        for key, value in tensors.items():
+            if key.startswith("optimizer/"):
+                _, pid, name = key.split("/", 2)
+                state.setdefault(int(pid), {})[name] = value
+        self.opt.load_state_dict({"state": state, "param_groups": groups})
+
+    def _scheduler_state(self) -> dict[str, Any]:
+        sd = self.sched.state_dict()
+        out = {k: sd[k] for k in _SCHEDULER_KEYS if k in sd}
+        if not np.isfinite(out.get("best", 0.0)):
+            out.pop("best")
+        return out

@@ -56,11 +56,8 @@ class ModelConfig:
     # Output resolution: the head's pre-activation is in units of this many degrees (PilotNet's
     # linear output; inside the ATN's tanh, so small angles are as fine as the baseline's).
     steer_scale_deg: float = 10.0
-    # Kinematics (KINEMATICS_INPUTS order) enter as (value - center) / scale, previous steering
-    # as angle / prev_scale_deg; training sets them from the train split (`fit_kinematics`).
-    kin_center: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
-    kin_scale: tuple[float, ...] = KINEMATICS_SCALE
-    prev_scale_deg: float = PREV_STEERING_SCALE_DEG
+    # How kinematics and previous steering are scaled is fitted to the data, not chosen:
+    # `atn_model.normalisation.Normalisation`, saved beside this config in the run record.
     flow_scale_px: float = 4.0
     # Subtract each flow map's median (u, v) before the CNN sees it: the car's own turning shows
     # as a near-uniform sideways shift, and a network that reads it copies the turn it is in
@@ -70,12 +67,9 @@ class ModelConfig:
     # The previous steering angle as an input beside the kinematics (the paper's). False hides
     # it: at evaluation it is the model's own earlier output, so an early error is fed back.
     prev_steering_input: bool = True
-    steering_frame: str = "road_wheel"
 
     def __post_init__(self) -> None:
         self.head = tuple(self.head)
-        self.kin_center = tuple(float(v) for v in self.kin_center)
-        self.kin_scale = tuple(float(v) for v in self.kin_scale)
         _choice("model", self.model, ("atn", "nvidia"))
         _choice("backbone", self.backbone, ("base", "vgg", "resnet"))
         _choice("flow", self.flow, ("dis", "learned", "none"))

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,15 +23,17 @@ from torch import nn
 import schemas
 from atn_data.errors import BadInputError, EmptyRecordingError, OutputExistsError
 from atn_data.layout import Provenance, RecordingWriter
+from atn_data.progress import Progress, no_progress
+from atn_data.run_folder import RunFolder, RunRecord
+from atn_data.shard_set import ShardSet, segment_bounds, segment_starts
 from atn_data.windows import WindowDataset
 from atn_model import metrics, preprocess, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
-from atn_model.config import KINEMATICS_INPUTS, ModelConfig
+from atn_model.config import ModelConfig
 from atn_model.policy import Stepper
 from atn_model.train import batch_loader
+from schemas.constants import KINEMATICS_INPUTS
 
-T = TypeVar("T")
-Track = Callable[[Iterable[T], str, int], Iterator[T]]
 SIM_TRACKS = ("desert", "suburb", "mountain")
 # What `reliance` knocks out one at a time: the CNN's stacked inputs, each kinematics value and
 # the previous steering.
@@ -46,11 +48,7 @@ def control_hz_of(run_config: dict[str, Any]) -> float:
     """The rate a run is driven at in closed loop: the frame rate of the data it was trained on,
     so `evaluate` and `simulate` drive it alike and it sees the motion between frames it
     learnt from."""
-    return float((run_config.get("data") or {}).get("frame_rate_hz") or DEFAULT_CONTROL_HZ)
-
-
-def _no_track(items: Iterable[T], description: str, total: int) -> Iterator[T]:
-    yield from items
+    return float(RunRecord(run_config).frame_rate_hz or DEFAULT_CONTROL_HZ)
 
 
 @dataclass
@@ -93,26 +91,28 @@ def _prev_frames(frames: torch.Tensor, seg: np.ndarray, carry: tuple[int, torch.
 def predict_recorded(
     model: nn.Module,
     cfg: ModelConfig,
-    shards: Path,
+    shards: Path | ShardSet,
     split: str | None,
     batch_size: int = 64,
     workers: int = 0,
-    track: Track = _no_track,
+    track: Progress = no_progress,
     knockout: frozenset[str] = frozenset(),
     seed: int = 0,
 ) -> Predictions:
     """Stream the model through every contiguous stretch of a split, in time order. Inputs
     named in `knockout` are made uninformative (`reliance`): CNN inputs replaced, a
     kinematics value taken from another frame of the split, the previous steering hidden."""
-    ds = WindowDataset(shards, split=split, window=1, flow=cfg.uses_dis_flow, labels=False)
-    if ds.steering_frame and ds.steering_frame != cfg.steering_frame:
+    data = ShardSet.of(shards)
+    ds = data.windows(split, window=1, flow=cfg.uses_dis_flow, labels=False)
+    trained_on = model.norm.steering_frame
+    if ds.steering_frame and ds.steering_frame != trained_on:
         raise BadInputError(
-            shards,
+            data.root,
             f"steering is in the {ds.steering_frame} frame but the model was trained on "
-            f"{cfg.steering_frame} angles",
+            f"{trained_on} angles",
         )
     if len(ds) == 0:
-        raise EmptyRecordingError(shards, f"split {split!r} has no frames")
+        raise EmptyRecordingError(data.root, f"split {split!r} has no frames")
     stepper = Stepper(model, cfg, without_prev="prev_steering" in knockout)
     shuffled = _shuffled_kinematics(ds, knockout, seed)
     if hasattr(model, "knockout"):
@@ -130,7 +130,7 @@ def _stream(
     ds: WindowDataset,
     batch_size: int,
     workers: int,
-    track: Track,
+    track: Progress,
     split: str | None,
     stepper: Stepper,
     shuffled: tuple[list[int], np.ndarray, np.ndarray] | None,
@@ -140,8 +140,8 @@ def _stream(
     rows = ds.frame_rows()
     segment = rows["segment"].to_numpy()
     clips = rows["clip"].to_list()
-    first = np.r_[True, segment[1:] != segment[:-1]]
-    start_of = np.maximum.accumulate(np.where(first, np.arange(len(segment)), 0))
+    start_of = segment_starts(segment)
+    first = start_of == np.arange(len(segment))
     scored = np.arange(len(segment)) - start_of >= cfg.data_window - 1
     out = Predictions()
     cur: dict[str, list] | None = None
@@ -221,10 +221,10 @@ def model_inputs(cfg: ModelConfig) -> list[str]:
 def reliance(
     model: nn.Module,
     cfg: ModelConfig,
-    shards: Path,
+    shards: Path | ShardSet,
     ecfg: EvalConfig,
     base: metrics.RecordedMetrics,
-    track: Track = _no_track,
+    track: Progress = no_progress,
 ) -> dict[str, Any]:
     """How much the model leans on each input: the split scored again with one input made
     uninformative at a time (CNN inputs replaced, a kinematics value shuffled across frames,
@@ -255,17 +255,22 @@ def reliance(
 
 @torch.inference_mode()
 def segmentation_scores(
-    model: nn.Module, cfg: ModelConfig, shards: Path, frames_per_track: int, batch_size: int = 32
+    model: nn.Module,
+    cfg: ModelConfig,
+    shards: Path | ShardSet,
+    frames_per_track: int,
+    batch_size: int = 32,
 ) -> dict[str, Any]:
     """SegNet against the recorded labels, per track (the clip name's first word: desert,
     suburb, mountain) over both splits: pixel accuracy, IoU per class and mIoU over the classes
     present, at the logits' resolution, on up to `frames_per_track` evenly spaced frames."""
     if getattr(model, "segnet", None) is None:
         return {}
-    ds = WindowDataset(shards, split=None, window=1, labels=True)
+    data = ShardSet.of(shards)
+    ds = data.windows(None, window=1, labels=True)
     rows = ds.frame_rows()
     tracks = np.asarray([c.split("-")[0] for c in rows["clip"].to_list()])
-    splits = _split_of_rows(shards, rows)
+    splits = data.split_of(rows)
     classes = [c.name for c in schemas.seg_classes()]
     device = next(model.parameters()).device
     out: dict[str, Any] = {}
@@ -310,18 +315,8 @@ def _seg_summary(conf: np.ndarray, classes: list[str], splits: list[str], frames
     }
 
 
-def _split_of_rows(shards: Path, rows: Any) -> np.ndarray:
-    """The split of each of `rows` (WindowDataset.frame_rows over split None)."""
-
-    from atn_data.curate.manifest import read_manifest
-
-    m = read_manifest(shards).select("shard", "index", "split")
-    joined = rows.select("shard", "index").join(m, on=["shard", "index"], how="left")
-    return joined["split"].to_numpy()
-
-
 def log_predictions(
-    run: Path, split: str, preds: Predictions, cfg: ModelConfig, model_id: str, shards: Path
+    run: Path, split: str, preds: Predictions, steering_frame: str, model_id: str, shards: Path
 ) -> list[Path]:
     """`/model/steering` of every scored frame into sidecar MCAPs, one per clip, under
     RUN/predictions/<split>/ (the shards are never touched); log times are the frames'."""
@@ -330,7 +325,7 @@ def log_predictions(
         by_clip.setdefault(s.clip, []).append(s)
     written = []
     for clip, stretches in sorted(by_clip.items()):
-        path = run / "predictions" / split / f"{clip}.mcap"
+        path = RunFolder(run).predictions(split, clip)
         prov = Provenance(
             source_format="atn-data-predictions",
             clip_id=clip,
@@ -346,7 +341,7 @@ def log_predictions(
                 for t, y, h in zip(
                     s.log_time_ns.tolist(), s.pred.tolist(), s.human.tolist(), strict=True
                 ):
-                    w.model_steering(t, y, cfg.steering_frame, model_id, h)
+                    w.model_steering(t, y, steering_frame, model_id, h)
         written.append(path)
     return written
 
@@ -375,17 +370,14 @@ def recorded_report(preds: Predictions, ecfg: EvalConfig) -> dict[str, Any]:
     return {"overall": overall.to_dict(), "per_clip": per_clip}
 
 
-def train_mean_steering_deg(shards: Path) -> float | None:
+def train_mean_steering_deg(shards: Path | ShardSet) -> float | None:
     """Mean human steering of the shards' train split (None without one)."""
-    import polars as pl
-
-    from atn_data.curate.manifest import read_manifest
-
-    col = read_manifest(shards).filter(pl.col("split") == "train")["steering_deg"].drop_nulls()
-    return float(col.mean()) if col.len() else None
+    return ShardSet.of(shards).stats("steering_deg").mean
 
 
-def constant_report(preds: Predictions, shards: Path, ecfg: EvalConfig) -> dict[str, Any] | None:
+def constant_report(
+    preds: Predictions, shards: Path | ShardSet, ecfg: EvalConfig
+) -> dict[str, Any] | None:
     """The same frames scored for a constant predictor, the train split's mean steering: the
     floor every model must clear (a collapsed model scores about this)."""
     mean = train_mean_steering_deg(shards)
@@ -396,20 +388,19 @@ def constant_report(preds: Predictions, shards: Path, ecfg: EvalConfig) -> dict[
     return {"steering_deg": mean, **scored.to_dict()}
 
 
-def recorded_stretches(shards: Path, split: str, value_deg: float) -> Predictions:
+def recorded_stretches(shards: ShardSet, split: str, value_deg: float) -> Predictions:
     """Every frame of a split, stretch by stretch, scored for a constant `value_deg`."""
-    ds = WindowDataset(shards, split=split, window=1)
+    ds = shards.windows(split, window=1)
     if len(ds) == 0:
-        raise EmptyRecordingError(shards, f"split {split!r} has no frames")
+        raise EmptyRecordingError(shards.root, f"split {split!r} has no frames")
     rows = ds.frame_rows()
-    seg = rows["segment"].to_numpy()
-    cut = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]]).tolist() + [len(seg)]
+    starts, ends = segment_bounds(rows["segment"].to_numpy())
     human = rows["steering_deg"].to_numpy().astype(np.float64)
     speed = rows["speed_mps"].fill_null(0.0).to_numpy().astype(np.float64)
     time = rows["log_time_ns"].to_numpy().astype(np.int64)
     clips = rows["clip"].to_list()
     out = Predictions()
-    for a, b in zip(cut[:-1], cut[1:], strict=True):
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
         out.stretches.append(
             metrics.Stretch(clips[a], np.full(b - a, value_deg), human[a:b], speed[a:b], time[a:b])
         )
@@ -417,23 +408,23 @@ def recorded_stretches(shards: Path, split: str, value_deg: float) -> Prediction
 
 
 def evaluate_constant(
-    shards: Path, ecfg: EvalConfig, control_hz: float, out: Path | None = None
+    shards: Path | ShardSet, ecfg: EvalConfig, control_hz: float, out: Path | None = None
 ) -> dict[str, Any]:
     """The constant predictor (the train split's mean steering) scored like a model: recorded
     metrics on a split and, for road-wheel data, the closed loop. The row every model must
     beat: a model that collapsed to a constant scores about this."""
-    shards = Path(shards)
-    mean = train_mean_steering_deg(shards)
+    data = ShardSet.of(shards)
+    mean = train_mean_steering_deg(data)
     if mean is None:
-        raise EmptyRecordingError(shards, "no train split to take the mean steering from")
-    frame = WindowDataset(shards, split=None, window=1).steering_frame
+        raise EmptyRecordingError(data.root, "no train split to take the mean steering from")
+    frame = data.steering_frame()
     report: dict[str, Any] = {
         "model": "constant",
         "steering_deg": mean,
-        "shards": str(shards),
+        "shards": str(data.root),
         "split": ecfg.split,
         "steering_frame": frame,
-        "recorded": recorded_report(recorded_stretches(shards, ecfg.split, mean), ecfg),
+        "recorded": recorded_report(recorded_stretches(data, ecfg.split, mean), ecfg),
     }
     if ecfg.closed_loop and frame == "road_wheel":
         report["closed_loop"] = closed_loop(
@@ -446,8 +437,7 @@ def evaluate_constant(
 
 
 def model_id_of(run: Path, config: dict[str, Any]) -> str:
-    sha = next(iter(config.get("weights", {}).values()), "")
-    return f"{Path(run).name}@{sha[:12]}"
+    return f"{Path(run).name}@{RunRecord(config).weights_sha[:12]}"
 
 
 def closed_loop(
@@ -525,10 +515,10 @@ def _check_replaceable(path: Path, identity: dict[str, Any]) -> None:
 
 def evaluate(
     run: Path,
-    shards: Path,
+    shards: Path | ShardSet,
     ecfg: EvalConfig,
     out: Path | None = None,
-    track: Track = _no_track,
+    track: Progress = no_progress,
     extra: dict[str, Any] | None = None,
     overwrite: bool = True,
 ) -> dict[str, Any]:
@@ -538,22 +528,24 @@ def evaluate(
     (OutputExistsError) and nothing is computed."""
     from atn_model.policy import Policy
 
-    run, shards = Path(run), Path(shards)
+    run, data = Path(run), ShardSet.of(shards)
+    shards = data.root
     out = Path(out) if out is not None else run / report_name(ecfg)
     model, cfg, config = load_run_model(run, ecfg.device)  # cheap beside the scoring
+    frame = model.norm.steering_frame
     identity = _identity(run, shards, config, ecfg)
     if not overwrite:
         _check_replaceable(out, identity)
-    preds = predict_recorded(model, cfg, shards, ecfg.split, ecfg.batch_size, ecfg.workers, track)
+    preds = predict_recorded(model, cfg, data, ecfg.split, ecfg.batch_size, ecfg.workers, track)
     report: dict[str, Any] = {
         "run": str(run),
         "model": cfg.describe(),
         "shards": str(shards),
         "split": ecfg.split,
-        "steering_frame": cfg.steering_frame,
+        "steering_frame": frame,
         "prev_steering": {
             "evaluation": "model's own previous prediction (never the human's)",
-            "training": config.get("prev_steering", {}).get("train"),
+            "training": RunRecord(config).prev_steering_train,
         },
         "metric_definitions": {
             "rmse_deg": "sqrt(mean((pred - human)^2)) over scored frames",
@@ -562,21 +554,21 @@ def evaluate(
             f"{ecfg.failure_deviation_deg} deg from the human (one per full run of that length)",
         },
         "recorded": recorded_report(preds, ecfg),
-        "constant_predictor": constant_report(preds, shards, ecfg),
+        "constant_predictor": constant_report(preds, data, ecfg),
         "reproducibility": reproducibility.machine(),
     }
     if ecfg.reliance:
         base = metrics.recorded_metrics(
             preds.stretches, ecfg.failure_run, ecfg.failure_deviation_deg
         )
-        report["reliance"] = reliance(model, cfg, shards, ecfg, base, track)
+        report["reliance"] = reliance(model, cfg, data, ecfg, base, track)
     if ecfg.segmentation_frames > 0 and cfg.model == "atn" and cfg.seg:
-        report["segmentation"] = segmentation_scores(model, cfg, shards, ecfg.segmentation_frames)
+        report["segmentation"] = segmentation_scores(model, cfg, data, ecfg.segmentation_frames)
     model_id = model_id_of(run, config)
     if ecfg.log_predictions:
-        paths = log_predictions(run, ecfg.split, preds, cfg, model_id, shards)
+        paths = log_predictions(run, ecfg.split, preds, frame, model_id, shards)
         report["predictions"] = [str(p) for p in paths]
-    if ecfg.closed_loop and cfg.steering_frame == "road_wheel":
+    if ecfg.closed_loop and frame == "road_wheel":
         report["closed_loop"] = closed_loop(
             Policy(model, cfg, config),
             ecfg.tracks,
@@ -586,7 +578,7 @@ def evaluate(
         )
     elif ecfg.closed_loop:
         report["closed_loop_skipped"] = (
-            f"the model predicts {cfg.steering_frame} angles; the simulator steers road wheels"
+            f"the model predicts {frame} angles; the simulator steers road wheels"
         )
     report = _finite({**report, "made_from": identity, **(extra or {})})
     write_json(out, report)

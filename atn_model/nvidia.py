@@ -9,6 +9,7 @@ from torch import Tensor, nn
 
 from atn_model import preprocess
 from atn_model.config import ModelConfig
+from atn_model.normalisation import Normalisation
 
 # (out channels, kernel, stride) of PilotNet's convolutions.
 PILOTNET_CONVS = ((24, 5, 2), (36, 5, 2), (48, 5, 2), (64, 3, 1), (64, 3, 1))
@@ -73,9 +74,10 @@ def conv_output_size(module: nn.Module, in_ch: int, height: int, width: int) -> 
 class PilotNet(nn.Module):
     """The baseline: one preprocessed frame in, one angle (degrees) out."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, norm: Normalisation | None = None) -> None:
         super().__init__()
         self.cfg = cfg
+        self.norm = norm if norm is not None else Normalisation()  # its angles' frame only
         self.convs = NvidiaConvs(3, cfg.dropout)
         n = conv_output_size(self.convs, 3, cfg.input_height, cfg.input_width)
         self.head = mlp((n, *PILOTNET_FC, 1), dropout=0.0)

@@ -144,7 +144,7 @@ class Policy:
         self.cfg = cfg
         self.run_config = run_config or {}
         self.device = next(model.parameters()).device
-        self.steering_frame = cfg.steering_frame
+        self.steering_frame = model.norm.steering_frame
         self._dis = DisFlow() if cfg.uses_dis_flow else None
         self._stepper = Stepper(model, cfg, cached=cached)  # cached: see Stepper
         self._prev: np.ndarray | None = None

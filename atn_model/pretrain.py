@@ -35,10 +35,10 @@ from __future__ import annotations
 import os
 import resource
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import torch
@@ -50,25 +50,20 @@ import schemas
 from atn_data import __version__
 from atn_data.errors import BadInputError, OutputExistsError
 from atn_data.flow import DisFlow
+from atn_data.progress import Progress, no_progress
 from atn_data.safe_write import output_error
 from atn_model import checkpoint as ckpt
 from atn_model import preprocess, reproducibility
 from atn_model.atn import ATN
 from atn_model.backbones import count_params
 from atn_model.config import ModelConfig, to_dict
-from atn_model.train import resolve_device
+from atn_model.devices import resolve_device
 from atn_sim import segmentation_set as segset
 
-T = TypeVar("T")
-Track = Callable[[Iterable[T], str, int], Iterator[T]]
 SET_NAME = "segmentation-set.zip"
 # Sample seeds whose test drives (and closed-loop roads) a set is checked against.
 CHECKED_SAMPLE_SEEDS = tuple(range(10))
 KINDS = ("desert", "suburb", "mountain", "highway")
-
-
-def _no_track(items: Iterable[T], description: str, total: int) -> Iterator[T]:
-    yield from items
 
 
 @dataclass
@@ -164,7 +159,7 @@ def soft_cross_entropy(logits: Tensor, target: Tensor) -> Tensor:
 
 
 def open_set(
-    path: Path, pcfg: PretrainConfig, track: Track = _no_track, log: Callable = print
+    path: Path, pcfg: PretrainConfig, track: Progress = no_progress, log: Callable = print
 ) -> segset.SegmentationSet:
     """The set at `path`, rendered there first when it does not exist; refused when it holds a
     road of the sample's test drives."""
@@ -326,7 +321,7 @@ def pretrain(
     set_path: Path | None = None,
     eval_shards: Path | None = None,
     overwrite: bool = False,
-    track: Track = _no_track,
+    track: Progress = no_progress,
     log: Callable[[str], None] = lambda s: None,
 ) -> PretrainResult:
     """Pretrain SegNet (and the backbone) of the ATN `mcfg` describes into the run folder."""

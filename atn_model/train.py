@@ -1,21 +1,21 @@
 """Training: the paper's recipe (Adam, lr 1e-3, betas (0.9, 0.999), learning rate halved when
 the validation loss plateaus; MSE on steering plus cross-entropy on segmentation where labels
 exist) on windows of curated shards, sampled by the manifest's repeat weights, with the paper's
-load-time augmentations. A plain loop (nanoGPT-style): checkpoints each epoch for resume,
-seeded, CPU by default, CUDA when present, DistributedDataParallel under torchrun.
+load-time augmentations. A plain loop (nanoGPT-style): set up, then one epoch after another,
+each ending in a resume point (`checkpoint.TrainState`); seeded, CPU by default, CUDA when
+present, DistributedDataParallel under torchrun.
 """
 
 from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
-import polars as pl
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
@@ -24,75 +24,19 @@ from torch.utils.data import BatchSampler, DataLoader
 
 from atn_data import __version__, runs
 from atn_data.augment import TrainAugment
-from atn_data.curate.manifest import read_manifest
 from atn_data.errors import BadInputError, EmptyRecordingError
-from atn_data.windows import WindowDataset, known_side_offset_m
+from atn_data.progress import Progress, no_progress
+from atn_data.run_folder import RunFolder, RunRecord
+from atn_data.shard_set import ShardSet, segment_bounds
+from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
 from atn_model import cpu_memory, preprocess, reproducibility
-from atn_model.atn import build_model
 from atn_model.backbones import count_params
-from atn_model.config import (
-    KINEMATICS_INPUTS,
-    ModelConfig,
-    TrainConfig,
-    from_dict,
-    model_config_of_run,
-    to_dict,
-)
+from atn_model.config import ModelConfig, TrainConfig, from_dict, model_config_of_run, to_dict
+from atn_model.devices import Dist, all_sum, init_distributed, resolve_device
+from atn_model.models import build_model
+from atn_model.normalisation import Normalisation, fit_normalisation, normalisation_of_run
 from atn_model.rerun_log import TrainLog
-
-T = TypeVar("T")
-Track = Callable[[Iterable[T], str, int], Iterator[T]]
-
-
-def _no_track(items: Iterable[T], description: str, total: int) -> Iterator[T]:
-    yield from items
-
-
-# -- devices and processes --------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Dist:
-    """This process's place in a torchrun job (rank 0 of 1 when run alone)."""
-
-    rank: int = 0
-    world: int = 1
-    local_rank: int = 0
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """`auto`: CUDA when present, else CPU."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        return torch.device("cuda", local_rank)
-    return torch.device(name)
-
-
-def init_distributed(device: torch.device) -> Dist:
-    """Join the torchrun job if there is one: nccl on GPU, gloo on CPU."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return Dist()
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return Dist(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
-
-
-def _all_sum(values: list[float], d: Dist, device: torch.device) -> list[float]:
-    if d.world == 1:
-        return values
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return t.tolist()
-
 
 # -- data -------------------------------------------------------------------------------------
 
@@ -120,24 +64,23 @@ class SideCameras:
         }
 
 
-def side_cameras(shards: Path, tcfg: TrainConfig) -> SideCameras:
+def side_cameras(shards: str | Path | ShardSet, tcfg: TrainConfig) -> SideCameras:
     """Resolve `--side-cameras`: the default correction for simulator (road_wheel) shards that
     carry side cameras, 0 otherwise; a correction asked of shards without them is ignored with
     a note (Comma shards have none, and their steering-wheel angles would need another scale)."""
-    m = read_manifest(Path(shards)).filter(pl.col("split") == "train")
-    frames = m["steering_frame"].unique().to_list()
-    cameras = tuple(name for name in ("left", "right") if (m[f"{name}_length"] > 0).any())
+    shards = ShardSet.of(shards)
+    cameras = shards.cameras("train")
     asked = tcfg.side_cameras_deg
     if asked == 0:
         return SideCameras(0.0, None, cameras, "off (--side-cameras 0)")
-    if frames != ["road_wheel"]:
+    if shards.steering_frame("train") != "road_wheel":
         note = "off: Comma (steering_wheel) shards have no side cameras"
         return SideCameras(0.0, None, (), note + (" (--side-cameras ignored)" if asked else ""))
     if not cameras:
         note = "off: the shards carry no side cameras (curated without them?)"
         return SideCameras(0.0, None, (), note + (" (--side-cameras ignored)" if asked else ""))
     deg = DEFAULT_SIDE_CAMERAS_DEG if asked is None else float(asked)
-    offset = tcfg.side_offset_m if tcfg.side_offset_m is not None else known_side_offset_m(shards)
+    offset = tcfg.side_offset_m if tcfg.side_offset_m is not None else shards.side_offset_m()
     curb = (
         f"curb distance shifted by {offset:g} m"
         if offset is not None
@@ -150,7 +93,7 @@ def side_cameras(shards: Path, tcfg: TrainConfig) -> SideCameras:
 
 
 def open_split(
-    shards: Path,
+    shards: str | Path | ShardSet,
     split: str,
     mcfg: ModelConfig,
     tcfg: TrainConfig,
@@ -160,9 +103,8 @@ def open_split(
     """The window reader with what this model needs: flow, labels, window length; the side
     cameras only for the windows trained on (validation and evaluation see the front one)."""
     needs_flow = mcfg.uses_dis_flow or (mcfg.flow == "learned" and tcfg.flow_weight > 0)
-    return WindowDataset(
-        shards,
-        split=split,
+    return ShardSet.of(shards).windows(
+        split,
         window=mcfg.data_window,
         flow=needs_flow,
         labels=mcfg.seg,
@@ -177,12 +119,9 @@ def holdout(ds: WindowDataset, fraction: float) -> tuple[np.ndarray, np.ndarray]
     """Train and validation windows from the train split: the last `fraction` of each segment
     is held out, and the windows that would share frames with it are dropped (neighbouring
     frames are near-duplicates, so a random pick would leak)."""
-    rows = ds.frame_rows()
-    seg = rows["segment"].to_numpy()
+    starts, ends = segment_bounds(ds.frame_rows()["segment"].to_numpy())
     train_idx: list[np.ndarray] = []
     val_idx: list[np.ndarray] = []
-    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
-    ends = np.r_[starts[1:], len(seg)]
     for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
         n = b - a
         n_val = int(round(fraction * n))
@@ -246,38 +185,6 @@ def _flow_note(mcfg: ModelConfig) -> str:
     return f"flow: {mcfg.flow}, {kind}; "
 
 
-def fit_kinematics(mcfg: ModelConfig, shards: Path) -> None:
-    """Input normalisation from the train split: speed and acceleration by mean and standard
-    deviation; heading, curb offset and previous steering (signed, mirrored by the flip) by
-    their RMS around 0. A signal the source lacks keeps the paper-range scale."""
-    m = read_manifest(Path(shards)).filter(pl.col("split") == "train")
-    floors = (0.1, 0.5, 0.2, 0.05)
-    center, scale = list(mcfg.kin_center), list(mcfg.kin_scale)
-    for i, name in enumerate(KINEMATICS_INPUTS):
-        col = m[name].drop_nulls().cast(pl.Float64)
-        if col.len() < 2:
-            continue
-        if name in ("accel_mps2", "speed_mps"):
-            center[i], spread = float(col.mean()), float(col.std())
-        else:
-            center[i], spread = 0.0, float((col**2).mean() ** 0.5)
-        scale[i] = max(spread, floors[i])
-    steer = m["steering_deg"].drop_nulls().cast(pl.Float64)
-    if steer.len() >= 2:
-        mcfg.prev_scale_deg = max(float((steer**2).mean() ** 0.5), 0.1)
-    mcfg.kin_center, mcfg.kin_scale = tuple(center), tuple(scale)
-
-
-def frame_rate_hz(ds: WindowDataset) -> float | None:
-    """Median frame rate of the data (closed loop drives the policy at this rate)."""
-    rows = ds.frame_rows()
-    t = rows["log_time_ns"].to_numpy()
-    seg = rows["segment"].to_numpy()
-    dt = np.diff(t)[seg[1:] == seg[:-1]]
-    dt = dt[dt > 0]
-    return float(1e9 / np.median(dt)) if dt.size else None
-
-
 def to_device(batch: dict[str, Tensor], device: torch.device) -> dict[str, Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
@@ -335,81 +242,6 @@ def losses(
             flow = (out["flow"] - target).norm(dim=1).mean()
     total = steer + tcfg.seg_weight * seg + tcfg.flow_weight * flow
     return {"loss": total, "steer": steer, "seg": seg, "flow": flow}
-
-
-# -- checkpoints ------------------------------------------------------------------------------
-
-
-def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, Tensor], list[dict]]:
-    sd = opt.state_dict()
-    tensors = {}
-    for pid, state in sd["state"].items():
-        for name, value in state.items():
-            tensors[f"optimizer/{pid}/{name}"] = torch.as_tensor(value)
-    return tensors, sd["param_groups"]
-
-
-def _restore_optimizer(
-    opt: torch.optim.Optimizer, tensors: dict[str, Tensor], groups: list
-) -> None:
-    state: dict[int, dict[str, Tensor]] = {}
-    for key, value in tensors.items():
-        if key.startswith("optimizer/"):
-            _, pid, name = key.split("/", 2)
-            state.setdefault(int(pid), {})[name] = value
-    opt.load_state_dict({"state": state, "param_groups": groups})
-
-
-def _scheduler_state(sched: torch.optim.lr_scheduler.ReduceLROnPlateau) -> dict[str, Any]:
-    keep = ("best", "num_bad_epochs", "cooldown_counter", "last_epoch", "_last_lr")
-    sd = sched.state_dict()
-    out = {k: sd[k] for k in keep if k in sd}
-    if not np.isfinite(out.get("best", 0.0)):
-        out.pop("best")
-    return out
-
-
-def save_last(
-    run: Path,
-    model: nn.Module,
-    opt: torch.optim.Optimizer,
-    sched: torch.optim.lr_scheduler.ReduceLROnPlateau,
-    epoch: int,
-) -> None:
-    """The resume point: weights, optimiser moments and RNG in safetensors, the rest in JSON."""
-    tensors = {f"model/{k}": v for k, v in ckpt.unwrap(model).state_dict().items()}
-    opt_tensors, groups = _optimizer_tensors(opt)
-    tensors.update(opt_tensors)
-    tensors["rng/torch"] = torch.get_rng_state()
-    sha = ckpt.save_tensors(run / ckpt.LAST, tensors)
-    ckpt.write_json(
-        run / ckpt.TRAIN_STATE,
-        {
-            "epoch": epoch,
-            "sha256": sha,
-            "param_groups": groups,
-            "scheduler": _scheduler_state(sched),
-        },
-    )
-
-
-def load_last(
-    run: Path,
-    model: nn.Module,
-    opt: torch.optim.Optimizer,
-    sched: torch.optim.lr_scheduler.ReduceLROnPlateau,
-) -> int:
-    """Restore the resume point; returns the epoch to start from."""
-    state = ckpt.read_json(run / ckpt.TRAIN_STATE)
-    tensors = ckpt.load_tensors(run / ckpt.LAST, state["sha256"])
-    model_sd = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
-    ckpt.unwrap(model).load_state_dict(model_sd)
-    _restore_optimizer(opt, tensors, state["param_groups"])
-    sd = sched.state_dict()
-    sd.update(state["scheduler"])
-    sched.load_state_dict(sd)
-    torch.set_rng_state(tensors["rng/torch"])
-    return int(state["epoch"]) + 1
 
 
 # -- the loop ---------------------------------------------------------------------------------
@@ -523,7 +355,7 @@ def _validate(
             sums[1] += float(parts["steer"]) * n
             sums[2] += float((err**2).sum())
             sums[3] += n
-    sums = _all_sum(sums, d, device)
+    sums = all_sum(sums, d, device)
     model.train()
     n = max(sums[3], 1.0)
     return {
@@ -580,93 +412,89 @@ def _init_weights(model: nn.Module, mcfg: ModelConfig, tcfg: TrainConfig, log: C
     return reports
 
 
-def _run_config(
-    mcfg: ModelConfig,
-    tcfg: TrainConfig,
-    shards: Path,
-    ds: WindowDataset,
-    sides: SideCameras,
-    extra: dict,
-) -> dict[str, Any]:
-    return {
-        "format": ckpt.RUN_FORMAT,
-        "tool_version": __version__,
-        "model": to_dict(mcfg),
-        "train": to_dict(tcfg),
-        "prev_steering": {
-            "train": "human (teacher forcing)"
-            if tcfg.prev_steering == "teacher"
-            else "model's own prediction within the window (first frame: human)",
-            "evaluation": "model's own previous prediction",
-        },
-        "side_cameras": sides.to_dict(),
-        "data": {
-            "shards": str(Path(shards).resolve()),
-            "steering_frame": ds.steering_frame,
-            "train_windows": len(ds),
-            "frame_rate_hz": frame_rate_hz(ds),
-            "clips": sorted(set(ds.clips)),
-        },
-        "weights": {},
-        "reproducibility": reproducibility.machine(),
-        **extra,
-    }
+# -- set-up -----------------------------------------------------------------------------------
 
 
-def _check_out(run: Path, resume: bool) -> None:
-    started = (run / ckpt.LAST).exists() or (run / ckpt.MODEL).exists()
-    if started and not resume:
-        raise BadInputError(run, "already holds a run: pass --resume to continue it, or pick --out")
-    if resume and not (run / ckpt.LAST).exists():
-        raise BadInputError(run, "nothing to resume: no last.safetensors")
+@dataclass
+class Data:
+    """What a run trains and validates on: windows of the train split, the last part of each
+    segment held out (`holdout`), validation seeing the front camera unaugmented."""
+
+    shards: ShardSet
+    sides: SideCameras
+    train: WindowDataset
+    val: WindowDataset
+    train_idx: np.ndarray
+    val_idx: np.ndarray
 
 
-def train(
-    shards: Path,
-    run: Path,
-    mcfg: ModelConfig,
-    tcfg: TrainConfig,
-    resume: bool = False,
-    track: Track = _no_track,
-    log: Callable[[str], None] = lambda s: None,
-) -> TrainResult:
-    """Train one model on `shards` into the run folder `run`."""
-    run = Path(run)
-    device = resolve_device(tcfg.device, int(os.environ.get("LOCAL_RANK", "0")))
-    d = init_distributed(device)
-    if d.main:
-        _check_out(run, resume)
-    if resume:
-        stored = ckpt.read_run_config(run)
-        epochs = tcfg.epochs
-        mcfg = model_config_of_run(stored["model"])
-        # A run from before side cameras trained without them: it goes on without them; one
-        # from before runs of windows, on single windows.
-        tcfg = from_dict(TrainConfig, {"side_cameras_deg": 0.0, "run_length": 1, **stored["train"]})
-        tcfg.epochs = epochs
-    torch.manual_seed(tcfg.seed)
-    np.random.seed(tcfg.seed)
-    cpu_memory.keep_freed_memory()
+@dataclass
+class Setup:
+    """A run ready for its first epoch: configs as resolved (never the caller's objects), data,
+    model with optimiser and scheduler, the record config.json will hold, epochs already done."""
 
+    run: RunFolder
+    mcfg: ModelConfig
+    tcfg: TrainConfig
+    norm: Normalisation
+    device: torch.device
+    d: Dist
+    data: Data
+    state: ckpt.TrainState
+    config: dict[str, Any]
+    history: list[dict[str, Any]]
+    start: int
+
+    @property
+    def model(self) -> nn.Module:
+        return self.state.model
+
+
+def open_data(shards: ShardSet, mcfg: ModelConfig, tcfg: TrainConfig) -> tuple[TrainConfig, Data]:
+    """The window readers and the hold-out; the training settings with the side cameras as
+    resolved for these shards."""
     sides = side_cameras(shards, tcfg)
-    tcfg.side_cameras_deg, tcfg.side_offset_m = sides.deg, sides.offset_m
+    tcfg = replace(tcfg, side_cameras_deg=sides.deg, side_offset_m=sides.offset_m)
     train_ds = open_split(shards, "train", mcfg, tcfg, augment=tcfg.augment, sides=sides)
-    val_ds = open_split(shards, "train", mcfg, tcfg, augment=False)
     if len(train_ds) == 0:
-        raise EmptyRecordingError(shards, "the train split has no complete window")
-    mcfg.steering_frame = train_ds.steering_frame
-    if not resume:
-        fit_kinematics(mcfg, shards)
+        raise EmptyRecordingError(shards.root, "the train split has no complete window")
+    val_ds = train_ds.plain()
     train_idx, val_idx = holdout(train_ds, tcfg.val_fraction)
     if len(val_idx) > tcfg.val_max_windows:
         pick = np.linspace(0, len(val_idx) - 1, tcfg.val_max_windows).round().astype(int)
         val_idx = val_idx[np.unique(pick)]
+    return tcfg, Data(shards, sides, train_ds, val_ds, train_idx, val_idx)
 
-    model = build_model(mcfg)
-    extra = {} if resume else {"init": _init_weights(model, mcfg, tcfg, log)}
+
+def _resumed_configs(
+    run: RunFolder, tcfg: TrainConfig
+) -> tuple[ModelConfig, TrainConfig, RunRecord]:
+    """A resumed run's configs as stored, going on to `tcfg.epochs`. A run from before side
+    cameras trained without them: it goes on without them; one from before runs of windows, on
+    single windows."""
+    record = RunRecord.read(run.path)
+    mcfg = model_config_of_run(record.model)
+    stored = from_dict(TrainConfig, {"side_cameras_deg": 0.0, "run_length": 1, **record.train})
+    return mcfg, replace(stored, epochs=tcfg.epochs), record
+
+
+def _build(
+    mcfg: ModelConfig,
+    norm: Normalisation,
+    tcfg: TrainConfig,
+    s: tuple[torch.device, Dist],
+    shards: ShardSet,
+    log: Callable[[str], None],
+    fresh: bool,
+) -> tuple[ckpt.TrainState, dict[str, Any]]:
+    """The network (weights loaded as asked when `fresh`), on its device, with Adam over what it
+    trains and the plateau schedule; and what was loaded into it, for the record."""
+    device, d = s
+    model = build_model(mcfg, norm)
+    init = {"init": _init_weights(model, mcfg, tcfg, log)} if fresh else {}
     if tcfg.freeze_segnet:
         if not (mcfg.model == "atn" and mcfg.seg):
-            raise BadInputError(shards, "--freeze-segnet needs an ATN with segmentation")
+            raise BadInputError(shards.root, "--freeze-segnet needs an ATN with segmentation")
         model.freeze_segnet()
     model.to(device)
     if d.world > 1:
@@ -678,99 +506,217 @@ def train(
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
         opt, mode="min", factor=tcfg.plateau_factor, patience=tcfg.plateau_patience
     )
-    history: list[dict[str, Any]] = []
-    start = 0
-    if resume:
-        start = load_last(run, model, opt, sched)
-        history = ckpt.read_json(run / ckpt.METRICS).get("epochs", [])[:start]
-        stored["train"]["epochs"] = tcfg.epochs
-        stored["train"]["run_length"] = tcfg.run_length  # 1 for runs from before the option
-        config = stored
-    else:
-        config = _run_config(mcfg, tcfg, shards, train_ds, sides, extra)
-        config["params"] = count_params(ckpt.unwrap(model)).total
-    config["data"]["validation_windows"] = int(len(val_idx))
-    config["distributed"] = {"world_size": d.world, "device": str(device)}
-    if d.main:
-        run.mkdir(parents=True, exist_ok=True)
-        log(
-            f"{mcfg.describe()}: {config['params']:,} parameters; {len(train_idx)} train and "
-            f"{len(val_idx)} validation windows ({train_ds.steering_frame}); previous steering "
-            f"in training: {config['prev_steering']['train']}; side cameras: {sides.note}; "
-            f"{_flow_note(mcfg)}device {device}" + (f" x{d.world}" if d.world > 1 else "")
-        )
-    tlog = TrainLog(run / "train.rrd" if d.main else None, run.name)
-    if d.main:
-        ckpt.write_json(run / ckpt.CONFIG, config)
-        for rec in history:
-            tlog.epoch(rec["epoch"], rec)
-    rrd_idx = val_idx if len(val_idx) else train_idx
-    rrd_pick = rrd_idx[
-        np.linspace(0, len(rrd_idx) - 1, min(tcfg.rrd_frames, len(rrd_idx))).astype(int)
-    ]
+    return ckpt.TrainState(model, opt, sched), init
 
-    step = sum(int(r.get("batches", 0)) for r in history)
+
+def set_up(
+    shards: str | Path | ShardSet,
+    run: Path,
+    mcfg: ModelConfig,
+    tcfg: TrainConfig,
+    resume: bool,
+    log: Callable[[str], None],
+) -> Setup:
+    """Everything before the first epoch, seeded: configs, data, normalisation, model and
+    optimiser, and on resume the state and history of the epochs done."""
+    folder = RunFolder(Path(run))
+    device = resolve_device(tcfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    d = init_distributed(device)
+    if d.main:
+        _check_out(folder, resume)
+    record = None
+    if resume:
+        mcfg, tcfg, record = _resumed_configs(folder, tcfg)
+    torch.manual_seed(tcfg.seed)
+    np.random.seed(tcfg.seed)
+    cpu_memory.keep_freed_memory()
+    tcfg, data = open_data(ShardSet.of(shards), mcfg, tcfg)
+    norm = fit_normalisation(data.shards) if record is None else normalisation_of_run(record)
+    state, init = _build(mcfg, norm, tcfg, (device, d), data.shards, log, record is None)
+    s = Setup(folder, mcfg, tcfg, norm, device, d, data, state, {}, [], 0)
+    if record is None:
+        s.config = _run_config(s, init)
+        s.config["params"] = count_params(ckpt.unwrap(state.model)).total
+    else:
+        s.start = state.load(folder.path)
+        s.history = ckpt.read_json(folder.metrics).get("epochs", [])[: s.start]
+        s.config = record.raw
+        s.config["train"]["epochs"] = tcfg.epochs
+        s.config["train"]["run_length"] = tcfg.run_length  # 1 for runs from before the option
+    s.config["data"]["validation_windows"] = int(len(data.val_idx))
+    s.config["distributed"] = {"world_size": d.world, "device": str(device)}
+    return s
+
+
+def _run_config(s: Setup, init: dict[str, Any]) -> dict[str, Any]:
+    """The run record config.json starts as (weights and epochs done follow at the end)."""
+    ds = s.data.train
+    return {
+        "format": ckpt.RUN_FORMAT,
+        "tool_version": __version__,
+        "model": to_dict(s.mcfg),
+        "normalisation": to_dict(s.norm),
+        "train": to_dict(s.tcfg),
+        "prev_steering": {
+            "train": "human (teacher forcing)"
+            if s.tcfg.prev_steering == "teacher"
+            else "model's own prediction within the window (first frame: human)",
+            "evaluation": "model's own previous prediction",
+        },
+        "side_cameras": s.data.sides.to_dict(),
+        "data": {
+            "shards": str(s.data.shards.root.resolve()),
+            "steering_frame": ds.steering_frame,
+            "train_windows": len(ds),
+            "frame_rate_hz": s.data.shards.frame_rate_hz("train"),
+            "clips": sorted(set(ds.clips)),
+        },
+        "weights": {},
+        "reproducibility": reproducibility.machine(),
+        **init,
+    }
+
+
+def _check_out(run: RunFolder, resume: bool) -> None:
+    if run.started() and not resume:
+        raise BadInputError(
+            run.path, "already holds a run: pass --resume to continue it, or pick --out"
+        )
+    if resume and not run.last.exists():
+        raise BadInputError(run.path, "nothing to resume: no last.safetensors")
+
+
+def _open_log(s: Setup, log: Callable[[str], None]) -> TrainLog:
+    """The run folder made, its record written, the set-up said in one line, the training log
+    opened (curves of epochs done logged again)."""
+    if not s.d.main:
+        return TrainLog(None, s.run.path.name)
+    s.run.path.mkdir(parents=True, exist_ok=True)
+    log(
+        f"{s.mcfg.describe()}: {s.config['params']:,} parameters; {len(s.data.train_idx)} train "
+        f"and {len(s.data.val_idx)} validation windows ({s.data.train.steering_frame}); "
+        f"previous steering in training: {s.config['prev_steering']['train']}; side cameras: "
+        f"{s.data.sides.note}; {_flow_note(s.mcfg)}device {s.device}"
+        + (f" x{s.d.world}" if s.d.world > 1 else "")
+    )
+    tlog = TrainLog(s.run.train_rrd, s.run.path.name)
+    ckpt.write_json(s.run.config, s.config)
+    for rec in s.history:
+        tlog.epoch(rec["epoch"], rec)
+    return tlog
+
+
+# -- epochs -----------------------------------------------------------------------------------
+
+
+def _train_batches(
+    s: Setup, loader: DataLoader, epoch: int, progress: Progress, tlog: TrainLog, step: int
+) -> tuple[np.ndarray, int, int]:
+    """One pass over the epoch's batches: loss sums (loss, steer, seg, flow), batches, and the
+    global step after them."""
+    gen = torch.Generator().manual_seed(s.tcfg.seed * 1_000_003 + epoch)
+    sums = np.zeros(4)
+    n_batches = 0
+    describe = f"epoch {epoch + 1}/{s.tcfg.epochs}"
+    batches = progress(loader, describe, len(loader)) if s.d.main else loader
+    for batch in batches:
+        parts = train_step(s.model, s.state.opt, batch, s.mcfg, s.tcfg, gen, s.device)
+        vals = [float(parts[k].detach()) for k in ("loss", "steer", "seg", "flow")]
+        sums += vals
+        n_batches += 1
+        if s.d.main and n_batches % 10 == 0:
+            tlog.step(step, dict(zip(("loss", "steer", "seg", "flow"), vals, strict=True)))
+        step += 1
+    return sums, n_batches, step
+
+
+def run_epoch(
+    s: Setup, epoch: int, progress: Progress, tlog: TrainLog, step: int
+) -> tuple[dict[str, Any], int]:
+    """Train one epoch, validate, step the schedule; the epoch's record and the step after."""
+    t0 = time.perf_counter()
+    s.data.train.set_epoch(epoch)
+    loader, n_windows = epoch_loader(s.data.train, s.data.train_idx, epoch, s.mcfg, s.tcfg, s.d)
+    if not n_windows:
+        raise EmptyRecordingError(s.data.shards.root, "no training windows left after the hold-out")
+    sums, n_batches, step = _train_batches(s, loader, epoch, progress, tlog, step)
+    sums = np.asarray(all_sum(sums.tolist() + [n_batches], s.d, s.device))
+    n = max(sums[4], 1.0)
+    record: dict[str, Any] = {
+        "epoch": epoch,
+        "lr": s.state.opt.param_groups[0]["lr"],
+        "train_loss": sums[0] / n,
+        "train_steer_loss": sums[1] / n,
+        "train_seg_loss": sums[2] / n,
+        "train_flow_loss": sums[3] / n,
+        "samples": n_windows * s.d.world,
+        "batches": n_batches,
+    }
+    if len(s.data.val_idx):
+        vals_idx = s.data.val_idx[s.d.rank :: s.d.world].tolist()
+        record.update(_validate(s.model, s.data.val, vals_idx, s.mcfg, s.tcfg, s.device, s.d))
+    s.state.sched.step(record.get("val_loss", record["train_loss"]))
+    record["seconds"] = time.perf_counter() - t0
+    return record, step
+
+
+def _rrd_pick(s: Setup) -> np.ndarray:
+    """The few validation windows (train ones without a hold-out) the log shows each epoch."""
+    idx = s.data.val_idx if len(s.data.val_idx) else s.data.train_idx
+    return idx[np.linspace(0, len(idx) - 1, min(s.tcfg.rrd_frames, len(idx))).astype(int)]
+
+
+def _end_epoch(s: Setup, epoch: int, tlog: TrainLog, log: Callable[[str], None]) -> None:
+    """The resume point, metrics.json, the log's curves and frames, the epoch's line."""
+    if s.d.main:
+        record = s.history[-1]
+        s.state.save(s.run.path, epoch)
+        ckpt.write_json(s.run.metrics, {"epochs": s.history})
+        tlog.epoch(epoch, record)
+        pick = _rrd_pick(s)
+        if len(pick):
+            tlog.frames(epoch, *_val_frames(s.model, s.data.val, pick.tolist(), s.device))
+        log(_epoch_line(record))
+    if s.d.world > 1:
+        dist.barrier()
+
+
+def _finish(s: Setup) -> None:
+    """The final weights, and the record saying which and how many epochs they hold."""
+    if s.d.main:
+        sha = ckpt.save_tensors(s.run.model, ckpt.unwrap(s.model).state_dict())
+        s.config["weights"] = {ckpt.MODEL: sha}
+        s.config["epochs_done"] = len(s.history)
+        ckpt.write_json(s.run.config, s.config)
+    if s.d.world > 1:
+        dist.barrier()
+
+
+def train(
+    shards: str | Path | ShardSet,
+    run: Path,
+    mcfg: ModelConfig,
+    tcfg: TrainConfig,
+    resume: bool = False,
+    track: Progress = no_progress,
+    log: Callable[[str], None] = lambda s: None,
+) -> TrainResult:
+    """Train one model on `shards` into the run folder `run` (the configs given are not
+    changed: what training resolves goes into the run's record)."""
+    s = set_up(shards, run, mcfg, tcfg, resume, log)
+    tlog = _open_log(s, log)
+    step = sum(int(r.get("batches", 0)) for r in s.history)
     try:
-        for epoch in range(start, tcfg.epochs):
-            t0 = time.perf_counter()
-            train_ds.set_epoch(epoch)
-            loader, n_windows = epoch_loader(train_ds, train_idx, epoch, mcfg, tcfg, d)
-            if not n_windows:
-                raise EmptyRecordingError(shards, "no training windows left after the hold-out")
-            gen = torch.Generator().manual_seed(tcfg.seed * 1_000_003 + epoch)
-            sums = np.zeros(4)
-            n_batches = 0
-            batches = (
-                track(loader, f"epoch {epoch + 1}/{tcfg.epochs}", len(loader)) if d.main else loader
-            )
-            for batch in batches:
-                parts = train_step(model, opt, batch, mcfg, tcfg, gen, device)
-                vals = [float(parts[k].detach()) for k in ("loss", "steer", "seg", "flow")]
-                sums += vals
-                n_batches += 1
-                if d.main and n_batches % 10 == 0:
-                    tlog.step(step, dict(zip(("loss", "steer", "seg", "flow"), vals, strict=True)))
-                step += 1
-            sums = np.asarray(_all_sum(sums.tolist() + [n_batches], d, device))
-            n = max(sums[4], 1.0)
-            record: dict[str, Any] = {
-                "epoch": epoch,
-                "lr": opt.param_groups[0]["lr"],
-                "train_loss": sums[0] / n,
-                "train_steer_loss": sums[1] / n,
-                "train_seg_loss": sums[2] / n,
-                "train_flow_loss": sums[3] / n,
-                "samples": n_windows * d.world,
-                "batches": n_batches,
-            }
-            if len(val_idx):
-                vals_idx = val_idx[d.rank :: d.world].tolist()
-                record.update(_validate(model, val_ds, vals_idx, mcfg, tcfg, device, d))
-            plateau_on = record.get("val_loss", record["train_loss"])
-            sched.step(plateau_on)
-            record["seconds"] = time.perf_counter() - t0
-            history.append(record)
-            if d.main:
-                save_last(run, model, opt, sched, epoch)
-                ckpt.write_json(run / ckpt.METRICS, {"epochs": history})
-                tlog.epoch(epoch, record)
-                if len(rrd_pick):
-                    tlog.frames(epoch, *_val_frames(model, val_ds, rrd_pick.tolist(), device))
-                log(_epoch_line(record))
-            if d.world > 1:
-                dist.barrier()
-        if d.main:
-            sha = ckpt.save_tensors(run / ckpt.MODEL, ckpt.unwrap(model).state_dict())
-            config["weights"] = {ckpt.MODEL: sha}
-            config["epochs_done"] = len(history)
-            ckpt.write_json(run / ckpt.CONFIG, config)
-        if d.world > 1:
-            dist.barrier()
+        for epoch in range(s.start, s.tcfg.epochs):
+            record, step = run_epoch(s, epoch, track, tlog, step)
+            s.history.append(record)
+            _end_epoch(s, epoch, tlog, log)
+        _finish(s)
     finally:
         tlog.close()
-        if d.world > 1 and dist.is_initialized():
+        if s.d.world > 1 and dist.is_initialized():
             dist.destroy_process_group()
-    return TrainResult(run, history, count_params(ckpt.unwrap(model)).total, d.main)
+    return TrainResult(s.run.path, s.history, count_params(ckpt.unwrap(s.model)).total, s.d.main)
 
 
 def _epoch_line(r: dict[str, Any]) -> str:

@@ -84,8 +84,8 @@ def model_policy(kind: str, run: Path | None, cached: bool = True):
 
     if run is not None:
         return Policy.load(run, device="cpu", cached=cached), f"trained run {run}"
-    from atn_model.atn import build_model
     from atn_model.config import ModelConfig
+    from atn_model.models import build_model
 
     cfg = ModelConfig(model=kind)
     torch.manual_seed(0)

@@ -39,9 +39,9 @@ import numpy as np
 import torch
 
 from atn_model import cpu_memory
-from atn_model.atn import build_model
 from atn_model.backbones import count_params
 from atn_model.config import ModelConfig, TrainConfig
+from atn_model.models import build_model
 from atn_model.policy import Policy
 from atn_model.train import Dist, epoch_loader, open_split, train_step
 

@@ -13,7 +13,7 @@ from safetensors.torch import save_file
 import schemas
 from atn_data.errors import BadCheckpointError
 from atn_model import checkpoint as ckpt
-from atn_model.atn import ATN, build_model
+from atn_model.atn import ATN
 from atn_model.backbones import (
     VGG_CFGS,
     Backbone,
@@ -23,6 +23,7 @@ from atn_model.backbones import (
     resnet18_features,
 )
 from atn_model.config import ModelConfig
+from atn_model.models import build_model
 from atn_model.nvidia import PilotNet
 from tests.fixtures.seeds import seed
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from atn_model.atn import build_model
 from atn_model.config import ModelConfig
+from atn_model.models import build_model
 from atn_model.policy import Policy, Stepper, set_threads
 from tests.fixtures.seeds import seed
 

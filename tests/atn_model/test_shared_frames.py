@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from atn_data import runs
-from atn_model.atn import build_model
 from atn_model.config import ModelConfig, TrainConfig
+from atn_model.models import build_model
 from atn_model.train import (
     Dist,
     epoch_batches,

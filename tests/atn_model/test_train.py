@@ -24,9 +24,9 @@ from atn_data.layout import MODEL_STEERING
 from atn_data.reader import RecordingReader
 from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
-from atn_model.atn import build_model
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.evaluate import EvalConfig, evaluate, predict_recorded
+from atn_model.models import build_model
 from atn_model.policy import Policy
 from atn_model.train import losses, open_split, train
 from tests.fixtures.seeds import seed
@@ -127,7 +127,7 @@ def test_checkpoint_round_trip(atn_run):
     for k, v in model.state_dict().items():
         assert torch.equal(v, saved[k]), k
     assert cfg == ModelConfig(**{**cfg.__dict__})
-    assert cfg.steering_frame == "road_wheel"
+    assert model.norm.steering_frame == "road_wheel"
 
 
 def test_tampered_and_pickled_weights_are_refused(atn_run, tmp_path, run_cli, data):

@@ -17,8 +17,9 @@ import torch
 from atn_data.layout import CAMERA_FRONT, MODEL_STEERING
 from atn_data.reader import RecordingReader
 from atn_model import checkpoint as ckpt
-from atn_model.atn import build_model
 from atn_model.config import ModelConfig, TrainConfig, to_dict
+from atn_model.models import build_model
+from atn_model.normalisation import Normalisation
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, UnityClient
 from atn_sim.udacity.protocol import URL_PATH
@@ -27,17 +28,19 @@ from tests.fixtures.seeds import seed
 pytestmark = pytest.mark.slow
 
 
-def write_run(run: Path, cfg: ModelConfig) -> Path:
+def write_run(run: Path, cfg: ModelConfig, norm: Normalisation | None = None) -> Path:
     """A run folder of freshly initialised weights: what `atn-data train` leaves, untrained."""
     run.mkdir(parents=True)
     torch.manual_seed(seed(0))
-    model = build_model(cfg)
+    norm = norm or Normalisation()
+    model = build_model(cfg, norm)
     sha = ckpt.save_tensors(run / ckpt.MODEL, model.state_dict())
     ckpt.write_json(
         run / ckpt.CONFIG,
         {
             "format": ckpt.RUN_FORMAT,
             "model": to_dict(cfg),
+            "normalisation": to_dict(norm),
             "train": to_dict(TrainConfig()),
             "weights": {ckpt.MODEL: sha},
         },
@@ -113,7 +116,9 @@ def test_drive_refuses_a_bad_run_before_listening(run_cli, tmp_path):
 
 def test_drive_refuses_a_steering_wheel_model(run_cli, tmp_path):
     run = write_run(
-        tmp_path / "comma", ModelConfig(model="nvidia", steering_frame="steering_wheel")
+        tmp_path / "comma",
+        ModelConfig(model="nvidia"),
+        Normalisation(steering_frame="steering_wheel"),
     )
     res = run_cli("drive", str(run), "--port", str(free_port()))
     assert res.code == 2 and "steering_wheel" in res.err

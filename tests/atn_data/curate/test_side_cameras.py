@@ -19,13 +19,9 @@ from atn_data.curate.manifest import MANIFEST_NAME, OPTIONAL
 from atn_data.layout import CAMERA_LEFT, CAMERA_RIGHT
 from atn_data.offsets import message_locations
 from atn_data.reader import RecordingReader
-from atn_data.windows import (
-    BUILTIN_SIM_SIDE_OFFSET_M,
-    CAMERAS,
-    KINEMATICS_INPUTS,
-    WindowDataset,
-    known_side_offset_m,
-)
+from atn_data.shard_set import ShardSet
+from atn_data.windows import CAMERAS, KINEMATICS_INPUTS, WindowDataset
+from schemas.constants import BUILTIN_SIM_SIDE_OFFSET_M
 from tests.fixtures.recordings import Phase, source_images, write_udacity
 from tests.fixtures.seeds import seed
 
@@ -134,7 +130,7 @@ def test_manifest_from_before_side_cameras_loads(shards, tmp_path):
     assert ds.side_cameras == () and not ds.cameras(0).any()
     assert np.array_equal(ds[5]["steering"], plain[5]["steering"])
     assert np.array_equal(ds[5]["frames"], plain[5]["frames"])
-    assert known_side_offset_m(old) is None
+    assert ShardSet(old).side_offset_m() is None
 
 
 def _windows_of(ds: WindowDataset, clip: str) -> np.ndarray:
@@ -241,7 +237,7 @@ def test_known_mount_only_for_the_built_in_simulator(shards, tmp_path):
 
     mount = UDACITY_CAMERAS["right"].lateral_m  # where the built-in simulator renders from
     assert BUILTIN_SIM_SIDE_OFFSET_M == mount == -UDACITY_CAMERAS["left"].lateral_m
-    assert known_side_offset_m(shards[0]) == mount
+    assert ShardSet(shards[0]).side_offset_m() == mount
     rec = write_udacity(tmp_path / "r.mcap", "desert-real-sim", [Phase(1)], labels=False)
     curate([rec], tmp_path / "s", CurateConfig(test_fraction=0))
-    assert known_side_offset_m(tmp_path / "s") is None  # no sidecar: the real simulator's rig
+    assert ShardSet(tmp_path / "s").side_offset_m() is None  # no sidecar: the real simulator's rig

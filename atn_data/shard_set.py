@@ -1,0 +1,172 @@
+"""A curated shards folder, opened once (lerobot's `LeRobotDatasetMetadata` is the model).
+
+Training, evaluation, ablation and the viewer ask this object what the data holds: steering
+frame, cameras and their mount, frame rate, segments, column statistics and splits; and take
+their window readers from it. Only this module reads manifest columns or shard provenance, so
+the manifest is read once per folder however many questions are asked.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import polars as pl
+
+from atn_data.curate.manifest import read_manifest
+from atn_data.errors import BadInputError
+from atn_data.layout import PROVENANCE
+from atn_data.reader import RecordingReader
+from schemas.constants import BUILTIN_SIM_SIDE_OFFSET_M
+
+if TYPE_CHECKING:
+    from atn_data.windows import WindowDataset
+
+SPLITS = ("train", "test")
+SIDE_CAMERAS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class ColumnStats:
+    """One manifest column over a split, nulls left out: what input normalisation is fitted
+    from (std with one degree of freedom, as polars gives it; rms around 0)."""
+
+    count: int
+    mean: float | None
+    std: float | None
+    rms: float | None
+
+
+def segment_starts(segment: np.ndarray) -> np.ndarray:
+    """Row index of the first row of each row's segment (segments are contiguous runs)."""
+    n = len(segment)
+    new = np.ones(n, dtype=bool)
+    new[1:] = segment[1:] != segment[:-1]
+    return np.maximum.accumulate(np.where(new, np.arange(n), 0)) if n else np.zeros(0, int)
+
+
+def segment_bounds(segment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First row and one past the last row of each segment, in row order."""
+    starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]]) if len(segment) else []
+    starts = np.asarray(starts, np.int64)
+    return starts, np.r_[starts[1:], len(segment)].astype(np.int64)
+
+
+def frame_rate_of(rows: pl.DataFrame) -> float | None:
+    """Median frame rate of rows in (segment, time) order; None with fewer than two frames of
+    one segment."""
+    t = rows["log_time_ns"].to_numpy()
+    seg = rows["segment"].to_numpy()
+    dt = np.diff(t)[seg[1:] == seg[:-1]]
+    dt = dt[dt > 0]
+    return float(1e9 / np.median(dt)) if dt.size else None
+
+
+class ShardSet:
+    """The shards folder `root` as its manifest describes it, read once."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self.manifest: pl.DataFrame = read_manifest(self.root)
+        self._rows: dict[str | None, pl.DataFrame] = {}
+        self._offsets: dict[str | None, float | None] = {}
+
+    @classmethod
+    def of(cls, shards: str | Path | ShardSet) -> ShardSet:
+        """`shards` itself when already open, else the folder opened."""
+        return shards if isinstance(shards, ShardSet) else cls(shards)
+
+    def rows(self, split: str | None = None) -> pl.DataFrame:
+        """The manifest rows of a split (None: all), in the manifest's (clip, time) order."""
+        if split is not None and split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS} or None (all rows)")
+        if split not in self._rows:
+            m = self.manifest
+            self._rows[split] = m if split is None else m.filter(pl.col("split") == split)
+        return self._rows[split]
+
+    @cached_property
+    def splits(self) -> tuple[str, ...]:
+        """The splits that hold rows, in SPLITS order."""
+        present = set(self.manifest["split"].unique().to_list())
+        return tuple(s for s in SPLITS if s in present)
+
+    def steering_frame(self, split: str | None = None) -> str:
+        """road_wheel or steering_wheel ('' with no rows); a mix is bad input."""
+        frames = self.rows(split)["steering_frame"].unique().to_list()
+        if len(frames) > 1:
+            raise BadInputError(self.root, f"manifest mixes steering frames {sorted(frames)}")
+        return frames[0] if frames else ""
+
+    def cameras(self, split: str | None = "train") -> tuple[str, ...]:
+        """The side cameras any row of the split carries."""
+        m = self.rows(split)
+        return tuple(name for name in SIDE_CAMERAS if (m[f"{name}_length"] > 0).any())
+
+    def side_offset_m(self, split: str | None = "train") -> float | None:
+        """Lateral mount of the side cameras of the split's clips when the recordings say it:
+        the built-in simulator's (all clips recorded with its sidecar: provenance parameter
+        `sidecar`), else None (the real Udacity simulator's rig is not documented)."""
+        if split not in self._offsets:
+            self._offsets[split] = self._side_offset_m(split)
+        return self._offsets[split]
+
+    def _side_offset_m(self, split: str | None) -> float | None:
+        firsts = (
+            self.rows(split)
+            .filter(pl.col("left_length") + pl.col("right_length") > 0)
+            .unique("clip", keep="first", maintain_order=True)
+        )
+        if firsts.is_empty():
+            return None
+        for shard in firsts["shard"].to_list():
+            with RecordingReader(self.root / shard) as rec:
+                params = rec.metadata().get(PROVENANCE, {}).get("parameters", "{}")
+            try:
+                sidecar = json.loads(params).get("sidecar") is True
+            except (ValueError, AttributeError):
+                sidecar = False
+            if not sidecar:
+                return None
+        return BUILTIN_SIM_SIDE_OFFSET_M
+
+    def frame_rate_hz(self, split: str | None = "train") -> float | None:
+        """Median frame rate of the split (closed loop drives a policy at this rate)."""
+        return frame_rate_of(self.rows(split))
+
+    def segment_starts(self, split: str | None = None) -> np.ndarray:
+        """Per row of the split, the row index its segment starts at."""
+        return segment_starts(self.rows(split)["segment"].to_numpy())
+
+    def stats(self, column: str, split: str | None = "train") -> ColumnStats:
+        """Count, mean, std and rms of a numeric column over the split, nulls left out."""
+        col = self.rows(split)[column].drop_nulls().cast(pl.Float64)
+        if col.len() == 0:
+            return ColumnStats(0, None, None, None)
+        std = col.std()
+        return ColumnStats(
+            int(col.len()),
+            float(col.mean()),
+            None if std is None else float(std),
+            float((col**2).mean() ** 0.5),
+        )
+
+    def clips(self, split: str | None = None) -> list[str]:
+        """The clips of a split, sorted."""
+        return sorted(self.rows(split)["clip"].unique().to_list())
+
+    def split_of(self, rows: pl.DataFrame) -> np.ndarray:
+        """The split of each of `rows` (manifest rows, matched by shard and index)."""
+        m = self.manifest.select("shard", "index", "split")
+        joined = rows.select("shard", "index").join(m, on=["shard", "index"], how="left")
+        return joined["split"].to_numpy()
+
+    def windows(self, split: str | None = "train", **options: Any) -> WindowDataset:
+        """A window reader over the split (`atn_data.windows.WindowDataset` options)."""
+        from atn_data.windows import WindowDataset  # imports OpenCV: only when reading frames
+
+        return WindowDataset(self, split=split, **options)
