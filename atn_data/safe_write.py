@@ -77,8 +77,14 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def commit(tmp: Path, path: Path) -> None:
-    """Rename a complete temporary file (or folder) into place; raises OutputError."""
+def commit(tmp: Path, path: Path, *, replace_folder: bool = False) -> None:
+    """Rename a complete temporary file (or folder) into place; raises OutputError. With
+    `replace_folder`, whatever is at `path` is first moved aside (`.NAME.old-PID`), removed once
+    the new one is in place and moved back if that rename fails."""
+    path = Path(path)
+    if replace_folder and path.exists():
+        _swap_in(tmp, path)
+        return
     try:
         os.replace(tmp, path)
     except OSError as exc:
@@ -87,36 +93,63 @@ def commit(tmp: Path, path: Path) -> None:
     fsync_dir(path.parent)
 
 
-def _finish(f: BinaryIO) -> None:
-    f.flush()
-    os.fsync(f.fileno())
+def _swap_in(tmp: Path, path: Path) -> None:
+    old = path.with_name(f".{path.name}.old-{os.getpid()}")
+    try:
+        os.rename(path, old)
+    except OSError as exc:
+        _unlink_quietly(tmp)
+        raise output_error(path, exc) from exc
+    try:
+        commit(tmp, path)
+    except BaseException:
+        os.rename(old, path)
+        raise
+    _unlink_quietly(old)
+
+
+def _fsync(path: Path) -> None:
+    """The bytes of a closed file, or the entries of a folder, are on disk."""
+    if path.is_dir():
+        fsync_dir(path)
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_path(path: str | Path, *, replace_folder: bool = False) -> Iterator[Path]:
+    """The hidden temporary path to make `path` at, for writers that open files themselves
+    (parquet, HDF5, a zip, a folder of files): when the block ends without an exception it is
+    fsynced and renamed into place (see `commit`), on any error removed. Errors of the block
+    propagate as they are; those of the fsync and rename become OutputError."""
+    path = Path(path)
+    tmp = temp_path_for(path)
+    ensure_folder(path.parent)
+    clear_stale(path)
+    _unlink_quietly(tmp)  # left by an earlier process of the same id
+    try:
+        yield tmp
+        _guard(path, _fsync, tmp)
+        commit(tmp, path, replace_folder=replace_folder)
+    finally:
+        _unlink_quietly(tmp)
 
 
 @contextmanager
 def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
     """A binary file to write `path` through: renamed into place only after a successful flush,
-    fsync and close; removed on any error. OS errors of the write become OutputError."""
+    close and fsync; removed on any error. OS errors of the write become OutputError."""
     path = Path(path)
-    tmp = temp_path_for(path)
-    ensure_folder(path.parent)
-    clear_stale(path)
-    done = False
-    try:
+    with atomic_path(path) as tmp:
+        f = _guard(path, open, tmp, "wb")
         try:
-            f = open(tmp, "wb")  # noqa: SIM115 - closed below
-        except OSError as exc:
-            raise output_error(path, exc) from exc
-        try:
-            guarded = GuardedFile(f, path)
-            yield guarded
-            guarded.sync()
+            yield GuardedFile(f, path)
         finally:
-            _guard(path, lambda x: x.close(), f)
-        commit(tmp, path)
-        done = True
-    finally:
-        if not done:
-            _unlink_quietly(tmp)
+            _guard(path, f.close)
 
 
 def atomic_write(path: str | Path, data: bytes) -> None:
@@ -127,24 +160,15 @@ def atomic_write(path: str | Path, data: bytes) -> None:
 
 def atomic_write_via(path: str | Path, write: Callable[[Path], None]) -> None:
     """For libraries that write to a path themselves (parquet): `write(tmp)`, then fsync and
-    rename as atomic_file does."""
+    rename as atomic_path does; OS errors of the write become OutputError too."""
     path = Path(path)
-    tmp = temp_path_for(path)
-    ensure_folder(path.parent)
-    clear_stale(path)
-    try:
-        try:
-            write(tmp)
-            fd = os.open(tmp, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        except OSError as exc:
-            raise output_error(path, exc) from exc
-        commit(tmp, path)
-    finally:
-        _unlink_quietly(tmp)
+    with atomic_path(path) as tmp:
+        _guard(path, write, tmp)
+
+
+def _finish(f: BinaryIO) -> None:
+    f.flush()
+    os.fsync(f.fileno())
 
 
 def _guard(path: Path, fn: Callable, *args):

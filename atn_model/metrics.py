@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from schemas.measures import failures_per_10km
+
 FAILURE_RUN = 10
 FAILURE_DEVIATION_DEG = 5.0
 
@@ -117,5 +119,5 @@ def recorded_metrics(
         mce_deg=mce([s.pred for s in stretches]),
         failures=failures,
         distance_km=km,
-        failures_per_10km=(failures / km * 10.0) if km > 0 else None,
+        failures_per_10km=failures_per_10km(failures, km=km),
     )

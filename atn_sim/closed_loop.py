@@ -14,6 +14,7 @@ import numpy as np
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.control import PIController, telemetry_kinematics
 from schemas.constants import MPH_TO_MPS
+from schemas.measures import failures_per_10km
 
 Policy = Callable[[np.ndarray, dict], float]
 # What the policy is told besides the image: all the simulator knows, or the telemetry's speed.
@@ -116,6 +117,7 @@ def run_closed_loop(
         if on_step is not None:
             on_step(sim, steer)
     dist = sim.distance_m
+    per_10km = failures_per_10km(sim.failures, metres=dist)
     return ClosedLoopResult(
         track=track,
         seed=seed,
@@ -124,7 +126,7 @@ def run_closed_loop(
         distance_m=dist,
         complete=dist >= target_m,
         failures=sim.failures,
-        failures_per_10km=sim.failures / dist * 10000.0 if dist > 0 else float("nan"),
+        failures_per_10km=float("nan") if per_10km is None else per_10km,
         duration_s=sim.time_s,
         steps=len(times),
         time_s=np.array(times),

@@ -10,7 +10,6 @@ under 10 mph in dense, slow columns).
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from atn_data.safe_write import atomic_path
 from atn_sim.driver import Demonstrator
 from atn_sim.simulation import Simulation
 from atn_sim.track import stream_seed
@@ -65,17 +65,9 @@ def write_comma(
         if p.exists():
             raise FileExistsError(f"{p} already exists")
         p.parent.mkdir(parents=True, exist_ok=True)
-    cam_tmp = cam_path.with_name(f".{clip.name}.h5.partial")
-    log_tmp = log_path.with_name(f".{clip.name}.h5.partial")
-    try:
+    with atomic_path(cam_path) as cam_tmp, atomic_path(log_path) as log_tmp:
         log = _record(clip, cam_tmp, progress)
         _write_log(log_tmp, log)
-        os.replace(cam_tmp, cam_path)
-        os.replace(log_tmp, log_path)
-    except BaseException:
-        for p in (cam_tmp, log_tmp):
-            p.unlink(missing_ok=True)
-        raise
     return cam_path, log_path
 
 

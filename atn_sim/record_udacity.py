@@ -7,8 +7,6 @@ ground-truth sidecar (docs/interfaces.md): `ground_truth.csv` and `LABELS/center
 
 from __future__ import annotations
 
-import os
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -17,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from atn_data.safe_write import atomic_path
 from atn_sim.driver import Demonstrator
 from atn_sim.simulation import SimState, Simulation
 from atn_sim.track import stream_seed
@@ -81,19 +80,12 @@ def write_udacity(
     final = root / clip.name
     if final.exists():
         raise FileExistsError(f"{final} already exists")
-    tmp = root / f".{clip.name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "IMG").mkdir(parents=True)
-    (tmp / "LABELS").mkdir()
-    try:
+    with atomic_path(final) as tmp:
+        (tmp / "IMG").mkdir(parents=True)
+        (tmp / "LABELS").mkdir()
         rows, truth = _record(clip, tmp, final, progress)
         (tmp / "driving_log.csv").write_text("".join(rows), encoding="utf-8", newline="")
         (tmp / "ground_truth.csv").write_text(SIDECAR_HEADER + "".join(truth), encoding="utf-8")
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atn_data.safe_write import atomic_write
 from atn_sim.driver import STYLES
 from atn_sim.record_comma import CommaClip, write_comma
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UdacityClip, write_udacity
@@ -193,7 +194,6 @@ def write_sample(
         "udacity": [{**asdict(c), "started": c.started.isoformat()} for c in plan.udacity],
         "comma": [asdict(c) for c in plan.comma],
     }
-    tmp = out / ".sample.json.partial"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, out / "sample.json")
+    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    atomic_write(out / "sample.json", text.encode("utf-8"))
     return plan

@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 import schemas
+from atn_data.safe_write import atomic_path
 from atn_sim.palette import LIGHTING
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UNITY_JPEG_QUALITY
 from atn_sim.simulation import Simulation
@@ -325,26 +326,17 @@ def write_segmentation_set(
     if path.exists():
         raise FileExistsError(f"{path} already exists")
     workers = workers or min(2, os.cpu_count() or 1)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED) as zf:
-                index = json.dumps(_index(plan), indent=1, sort_keys=True) + "\n"
-                zf.writestr(_entry(INDEX), index.encode())
-                i = 0
-                for encoded in _rendered(plan, workers):
-                    for parts in encoded:
-                        for part, data in zip(SAMPLE_MEMBERS, parts, strict=True):
-                            zf.writestr(_entry(member(i, part)), data)
-                        i += 1
-                    if progress is not None:
-                        progress(len(encoded))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED) as zf:
+        index = json.dumps(_index(plan), indent=1, sort_keys=True) + "\n"
+        zf.writestr(_entry(INDEX), index.encode())
+        i = 0
+        for encoded in _rendered(plan, workers):
+            for parts in encoded:
+                for part, data in zip(SAMPLE_MEMBERS, parts, strict=True):
+                    zf.writestr(_entry(member(i, part)), data)
+                i += 1
+            if progress is not None:
+                progress(len(encoded))
     return path
 
 

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import fnmatch
 import json
-import os
-import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -15,14 +13,7 @@ from typing import Any
 
 from atn_data.curate.report import REPORT_NAME
 from atn_data.errors import BadInputError, OutputError, OutputExistsError
-from atn_data.safe_write import (
-    clear_stale,
-    commit,
-    ensure_folder,
-    fsync_dir,
-    output_error,
-    temp_path_for,
-)
+from atn_data.safe_write import atomic_path, output_error
 
 OUTPUT_PATTERNS = ("shard-*.mcap", "manifest.parquet", "report.json", "summary.txt")
 
@@ -75,39 +66,12 @@ def staged_output(out: Path) -> Iterator[Path]:
     """A fresh folder to write into; renamed to `out` (replacing an earlier curate output) only
     when the block ends without an exception, removed otherwise."""
     check_output(out)
-    ensure_folder(out.parent)
-    clear_stale(out)
-    staging = temp_path_for(out)
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
-        staging.mkdir()
-    except OSError as exc:
-        raise output_error(out, exc) from exc
-    try:
-        yield staging
-        fsync_dir(staging)
-        _swap_in(staging, out)
-    except OutputError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise OutputError(out, exc.problem) from exc  # the folder the user named
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-
-
-def _swap_in(staging: Path, out: Path) -> None:
-    """Rename the complete staging folder to `out`, moving an earlier output aside first."""
-    if not out.exists():
-        commit(staging, out)
-        return
-    old = out.parent / f".{out.name}.old-{os.getpid()}"
-    try:
-        os.rename(out, old)
-    except OSError as exc:
-        raise output_error(out, exc) from exc
-    try:
-        commit(staging, out)
-    except BaseException:
-        os.rename(old, out)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
+    with atomic_path(out, replace_folder=True) as staging:
+        try:
+            staging.mkdir()
+        except OSError as exc:
+            raise output_error(out, exc) from exc
+        try:
+            yield staging
+        except OutputError as exc:
+            raise OutputError(out, exc.problem) from exc  # the folder the user named

@@ -1,0 +1,23 @@
+"""The paper's failures per 10 km, computed here once for the figures the project reports:
+closed loop on the built-in simulator (`atn_sim.closed_loop`) and on recorded data
+(`atn_model.metrics`).
+
+Ground floor like `schemas.constants`: it imports nothing, so a model's metrics need not load
+the simulator to share it.
+"""
+
+from __future__ import annotations
+
+
+def failures_per_10km(
+    failures: int, *, metres: float | None = None, km: float | None = None
+) -> float | None:
+    """Failures per 10 km of the distance driven, given in `metres` or in `km`; None where
+    nothing was driven. Computed as failures / distance * (10 km in the distance's unit): from
+    metres and from km the figure differs in the last bit for about 4 distances in 10, so each
+    caller keeps the unit it always computed from (metres in the closed loop, km on recorded
+    data) and reports stay byte-identical."""
+    if (metres is None) == (km is None):
+        raise TypeError("give the distance driven as metres= or as km=")
+    distance, ten_km = (metres, 10000.0) if km is None else (km, 10.0)
+    return failures / distance * ten_km if distance > 0 else None
