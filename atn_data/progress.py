@@ -1,24 +1,46 @@
-"""How long work reports its progress: the one callback shape every stage takes.
+"""How long work reports its progress: the one hook every stage takes.
 
-A stage hands the items it works through to `progress(items, description, total)` and iterates
-over what comes back; the CLI passes a rich progress bar, library callers pass nothing
-(`no_progress`). Items may be anything: batches, clips, frames.
+A stage says `progress.start(description, total)` as it begins a piece of work and
+`progress.advance(n)` as it gets through it; loops over batches or clips wrap their items in
+`tracked`. The CLI passes a rich progress bar (`cli.common.Bar`), library callers nothing
+(`NO_PROGRESS`). Code that only counts work done takes the bound `advance` (an `Advance`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Protocol, TypeVar
 
 T = TypeVar("T")
+Advance = Callable[[int], None]
 
 
 class Progress(Protocol):
-    """Yields `items` unchanged, showing `description` and how many of `total` are done."""
+    """A progress display: one piece of work at a time, each with its own total."""
 
-    def __call__(self, items: Iterable[T], description: str, total: int) -> Iterator[T]: ...
+    def start(self, description: str, total: int | None) -> None: ...
+
+    def advance(self, n: int) -> None: ...
 
 
-def no_progress(items: Iterable[T], description: str, total: int) -> Iterator[T]:
-    """The items as they are, nothing shown."""
-    yield from items
+class NoProgress:
+    """Shows nothing."""
+
+    def start(self, description: str, total: int | None) -> None:
+        pass
+
+    def advance(self, n: int) -> None:
+        pass
+
+
+NO_PROGRESS = NoProgress()
+
+
+def tracked(
+    items: Iterable[T], progress: Progress, description: str, total: int | None
+) -> Iterator[T]:
+    """The items as they are, each counted on `progress` once the caller is done with it."""
+    progress.start(description, total)
+    for item in items:
+        yield item
+        progress.advance(1)

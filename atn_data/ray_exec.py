@@ -3,7 +3,7 @@ over every CPU of a Ray cluster, or of a Ray instance started on this machine.
 
 Ray is an optional extra (`pip install 'atn-data[ray]'`); nothing here imports it before it is
 used. The tasks call the functions the local path calls (run_job, scan_recording, filter_clip,
-ShardSet.write_clip), and the driver puts their results back in the order the local path makes
+ShardWriter.write_clip), and the driver puts their results back in the order the local path makes
 them, so the outputs are the same bytes whatever order the tasks finish in. Paths go to a task
 absolute (a worker on another node does not share the driver's current folder: every path must
 be one all nodes see) and come back as the user gave them, so reports and errors read as local.
@@ -30,10 +30,11 @@ from atn_data.errors import AtnDataError, ExecutorError, NotARecordingError, Pat
 if TYPE_CHECKING:
     from atn_data.curate.config import CurateConfig
     from atn_data.curate.filters import ClipFilter
-    from atn_data.curate.pipeline import Probe, Progress
+    from atn_data.curate.pipeline import Probe
     from atn_data.curate.scan import ClipScan
-    from atn_data.curate.shards import Locations, ShardSet
+    from atn_data.curate.shards import Locations, ShardWriter
     from atn_data.importers import ImportJob, ImportOptions, ImportResult
+    from atn_data.progress import Progress
 
 # A task whose worker process or node died is run again up to this many times (Ray's own
 # retry; errors of the input are results, never retried). Every task may run twice: each writes
@@ -225,12 +226,12 @@ def _write_shard(
     scanned: _Scanned, start: int, end: int, folder: Path, cfg: CurateConfig, number: int
 ) -> tuple[Locations, int]:
     """Kept frames [start, end) of one clip as shard `number`: its locations and bytes."""
-    from atn_data.curate.shards import ShardSet
+    from atn_data.curate.shards import ShardWriter
 
     scan = scanned.scan
     keep = np.zeros(scan.frames, dtype=bool)
     keep[np.flatnonzero(scanned.filter.keep)[start:end]] = True
-    shards = ShardSet(folder, cfg.shard_frames, cfg.as_parameters(), first=number)
+    shards = ShardWriter(folder, cfg.shard_frames, cfg.as_parameters(), first=number)
     loc = shards.write_clip(scan, keep)
     if len(shards.names) != 1:
         raise NotARecordingError(scan.path, "recording changed between the two passes")
@@ -257,7 +258,7 @@ def _extend(loc: Locations, part: Locations, shard: int) -> None:
 class RayExecutor:
     """curate()'s per-clip work as Ray tasks (see atn_data.curate.pipeline.Executor): a probe
     and a scan (filters, payload sizes) per recording, then one task per shard, cut where one
-    ShardSet would cut them and numbered beforehand. The split, balance, manifest and report
+    ShardWriter would cut them and numbered beforehand. The split, balance, manifest and report
     stay on the driver. Needs a ray_session."""
 
     def __init__(self) -> None:
@@ -309,7 +310,7 @@ class RayExecutor:
         folder: Path,
         cfg: CurateConfig,
         progress: Progress,
-    ) -> tuple[ShardSet, list[Locations]]:
+    ) -> tuple[ShardWriter, list[Locations]]:
         from atn_data.curate.shards import shard_bounds
 
         plan = [
@@ -339,11 +340,11 @@ def _assemble(
     cfg: CurateConfig,
     plan: list[tuple[int, int, int]],
     written: list[tuple[Locations, int]],
-) -> tuple[ShardSet, list[Locations]]:
-    """The ShardSet and per-clip Locations one local write would have left, from the shards."""
-    from atn_data.curate.shards import Locations, ShardSet, shard_name
+) -> tuple[ShardWriter, list[Locations]]:
+    """The ShardWriter and per-clip Locations one local write would have left, from the shards."""
+    from atn_data.curate.shards import Locations, ShardWriter, shard_name
 
-    shards = ShardSet(folder, cfg.shard_frames, cfg.as_parameters())
+    shards = ShardWriter(folder, cfg.shard_frames, cfg.as_parameters())
     locs = [Locations() for _ in scans]
     for n, ((c, a, b), (loc, size)) in enumerate(zip(plan, written, strict=True)):
         shards.names.append(shard_name(n))

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -89,12 +88,6 @@ class ShardSet:
             self._rows[split] = m if split is None else m.filter(pl.col("split") == split)
         return self._rows[split]
 
-    @cached_property
-    def splits(self) -> tuple[str, ...]:
-        """The splits that hold rows, in SPLITS order."""
-        present = set(self.manifest["split"].unique().to_list())
-        return tuple(s for s in SPLITS if s in present)
-
     def steering_frame(self, split: str | None = None) -> str:
         """road_wheel or steering_wheel ('' with no rows); a mix is bad input."""
         frames = self.rows(split)["steering_frame"].unique().to_list()
@@ -138,10 +131,6 @@ class ShardSet:
         """Median frame rate of the split (closed loop drives a policy at this rate)."""
         return frame_rate_of(self.rows(split))
 
-    def segment_starts(self, split: str | None = None) -> np.ndarray:
-        """Per row of the split, the row index its segment starts at."""
-        return segment_starts(self.rows(split)["segment"].to_numpy())
-
     def stats(self, column: str, split: str | None = "train") -> ColumnStats:
         """Count, mean, std and rms of a numeric column over the split, nulls left out."""
         col = self.rows(split)[column].drop_nulls().cast(pl.Float64)
@@ -155,9 +144,33 @@ class ShardSet:
             float((col**2).mean() ** 0.5),
         )
 
-    def clips(self, split: str | None = None) -> list[str]:
-        """The clips of a split, sorted."""
-        return sorted(self.rows(split)["clip"].unique().to_list())
+    def clips_in_order(self) -> list[str]:
+        """The clips in the manifest's order (curation's), each once."""
+        return self.manifest["clip"].unique(maintain_order=True).to_list()
+
+    def shard_names(self, clip: str) -> list[str]:
+        """The shard files holding a clip's kept frames, sorted."""
+        return self._clip(clip)["shard"].unique().sort().to_list()
+
+    def frame_times_ns(self, clip: str) -> list[int]:
+        """Log times of a clip's kept frames, in time order."""
+        return self._clip(clip)["log_time_ns"].sort().to_list()
+
+    def weights(self, clip: str) -> list[tuple[int, float | None]]:
+        """(log time, balancing repeat weight) of each of a clip's kept frames."""
+        return list(self._clip(clip).select("log_time_ns", "weight").iter_rows())
+
+    def kept_stretches(self) -> list[tuple[str, int, str, int, int]]:
+        """(clip, segment, split, first, last log time) of every kept segment, by clip and time."""
+        kept = (
+            self.manifest.group_by("clip", "segment", "split")
+            .agg(pl.col("log_time_ns").min().alias("lo"), pl.col("log_time_ns").max().alias("hi"))
+            .sort("clip", "lo")
+        )
+        return list(kept.iter_rows())
+
+    def _clip(self, clip: str) -> pl.DataFrame:
+        return self.manifest.filter(pl.col("clip") == clip)
 
     def split_of(self, rows: pl.DataFrame) -> np.ndarray:
         """The split of each of `rows` (manifest rows, matched by shard and index)."""

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from atn_data.errors import BadInputError
-from atn_data.progress import Progress, no_progress
+from atn_data.progress import NO_PROGRESS, Progress
 from atn_data.run_folder import RunFolder, RunRecord
 from atn_data.shard_set import ShardSet
 from atn_model import checkpoint as ckpt
@@ -153,7 +153,7 @@ def row_model(row: Row, acfg: AblateConfig) -> ModelConfig:
 
 
 def _train_row(
-    row: Row, shards: ShardSet, run: Path, acfg: AblateConfig, track: Progress, log: Callable
+    row: Row, shards: ShardSet, run: Path, acfg: AblateConfig, progress: Progress, log: Callable
 ) -> None:
     model = row_model(row, acfg)
     tcfg = replace(acfg.train)
@@ -168,11 +168,11 @@ def _train_row(
         tcfg.pretrained = acfg.pretrained.get(row.model.backbone)
     resume = RunFolder(run).last.exists()
     log(f"{row.name}: training into {run}" + (" (resuming)" if resume else ""))
-    train(shards, run, model, tcfg, resume=resume, track=track, log=log)
+    train(shards, run, model, tcfg, resume=resume, progress=progress, log=log)
 
 
 def _eval_row(
-    run: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig, track: Progress
+    run: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig, progress: Progress
 ) -> dict[str, Any]:
     path = run / f"ablate-eval-{split}.json"
     key = {
@@ -195,7 +195,7 @@ def _eval_row(
         seed=acfg.train.seed,
         segmentation_frames=EvalConfig().segmentation_frames if split == "test" else 0,
     )
-    return evaluate(run, shards, ecfg, out=path, track=track, extra={"ablate_key": key})
+    return evaluate(run, shards, ecfg, out=path, progress=progress, extra={"ablate_key": key})
 
 
 def _load_json(path: Path) -> dict[str, Any] | None:
@@ -246,7 +246,7 @@ def _entry(train_rep: dict[str, Any], test_rep: dict[str, Any], column: str) -> 
 
 
 def run_column(
-    column: str, shards: Path | ShardSet, acfg: AblateConfig, track: Progress, log: Callable
+    column: str, shards: Path | ShardSet, acfg: AblateConfig, progress: Progress, log: Callable
 ) -> dict[str, dict[str, Any]]:
     """Train and evaluate every selected row on one dataset, after the constant predictor."""
     shards = ShardSet.of(shards)
@@ -258,9 +258,9 @@ def run_column(
         if row.key not in acfg.rows:
             continue
         run = acfg.out / "runs" / column / row.key
-        _train_row(row, shards, run, acfg, track, log)
-        train_rep = _eval_row(run, shards, "train", False, acfg, track)
-        test_rep = _eval_row(run, shards, "test", column == "sim", acfg, track)
+        _train_row(row, shards, run, acfg, progress, log)
+        train_rep = _eval_row(run, shards, "train", False, acfg, progress)
+        test_rep = _eval_row(run, shards, "test", column == "sim", acfg, progress)
         entry = {"run": str(run), **_entry(train_rep, test_rep, column)}
         entry["prev_steering"] = test_rep["prev_steering"]
         record = RunRecord.read(run)
@@ -411,16 +411,16 @@ def _order(table: dict[str, Any], column: str) -> str | None:
 
 
 def ablate(
-    acfg: AblateConfig, track: Progress = no_progress, log: Callable = lambda s: None
+    acfg: AblateConfig, progress: Progress = NO_PROGRESS, log: Callable = lambda s: None
 ) -> dict:
     """Run the selected rows on the given datasets; write table.md and table.json to `out`."""
     if acfg.sim is None and acfg.comma is None:
         raise BadInputError(acfg.out, "give simulator shards (--sim) and/or Comma shards (--comma)")
     columns = {}
     if acfg.sim is not None:
-        columns["sim"] = run_column("sim", acfg.sim, acfg, track, log)
+        columns["sim"] = run_column("sim", acfg.sim, acfg, progress, log)
     if acfg.comma is not None:
-        columns["comma"] = run_column("comma", acfg.comma, acfg, track, log)
+        columns["comma"] = run_column("comma", acfg.comma, acfg, progress, log)
     t = acfg.train
     table: dict[str, Any] = {
         "columns": {k: str(v) for k, v in (("sim", acfg.sim), ("comma", acfg.comma)) if v},
@@ -470,19 +470,22 @@ PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2)
 
 
 def ablate_seeds(
-    acfg: AblateConfig, seeds: tuple[int, ...], track: Progress = no_progress, log: Callable = print
+    acfg: AblateConfig,
+    seeds: tuple[int, ...],
+    progress: Progress = NO_PROGRESS,
+    log: Callable = print,
 ) -> dict:
     """`ablate` once per seed into out/seed-N, then the mean±sd table into out (one seed:
     `ablate` itself, into out)."""
     from atn_model import seed_table
 
     if len(seeds) == 1:
-        return ablate(replace(acfg, train=replace(acfg.train, seed=seeds[0])), track, log)
+        return ablate(replace(acfg, train=replace(acfg.train, seed=seeds[0])), progress, log)
     tables = []
     for s in seeds:
         log(f"seed {s}: into {acfg.out / f'seed-{s}'}")
         sub = replace(acfg, out=acfg.out / f"seed-{s}", train=replace(acfg.train, seed=s))
-        tables.append(ablate(sub, track, log))
+        tables.append(ablate(sub, progress, log))
     table = seed_table.combine(tables, list(seeds))
     ckpt.write_json(acfg.out / "table.json", table)
     ckpt.atomic_write(acfg.out / "table.md", seed_table.markdown(table).encode())

@@ -32,6 +32,8 @@ from atn_data.run_folder import (
 from atn_data.safe_write import atomic_write
 from atn_model.config import ModelConfig, model_config_of_run
 
+# The run folder's names are atn_data.run_folder's; `ckpt.MODEL` and the like stay reachable
+# here, where the code that writes those files imports them from.
 __all__ = ["CONFIG", "LAST", "METRICS", "MODEL", "RUN_FORMAT", "TRAIN_STATE", "read_json"]
 
 _PICKLE_MAGIC = (b"\x80", b"PK\x03\x04")  # pickle protocol >= 2; torch.save's zip archive

@@ -23,7 +23,7 @@ from torch import nn
 import schemas
 from atn_data.errors import BadInputError, EmptyRecordingError, OutputExistsError
 from atn_data.layout import Provenance, RecordingWriter
-from atn_data.progress import Progress, no_progress
+from atn_data.progress import NO_PROGRESS, Progress, tracked
 from atn_data.run_folder import RunFolder, RunRecord
 from atn_data.shard_set import ShardSet, segment_bounds, segment_starts
 from atn_data.windows import WindowDataset
@@ -95,7 +95,7 @@ def predict_recorded(
     split: str | None,
     batch_size: int = 64,
     workers: int = 0,
-    track: Progress = no_progress,
+    progress: Progress = NO_PROGRESS,
     knockout: frozenset[str] = frozenset(),
     seed: int = 0,
 ) -> Predictions:
@@ -118,7 +118,7 @@ def predict_recorded(
     if hasattr(model, "knockout"):
         model.knockout = frozenset(knockout) & CNN_INPUTS
     try:
-        return _stream(model, cfg, ds, batch_size, workers, track, split, stepper, shuffled)
+        return _stream(model, cfg, ds, batch_size, workers, progress, split, stepper, shuffled)
     finally:
         if hasattr(model, "knockout"):
             model.knockout = frozenset()
@@ -130,7 +130,7 @@ def _stream(
     ds: WindowDataset,
     batch_size: int,
     workers: int,
-    track: Progress,
+    progress: Progress,
     split: str | None,
     stepper: Stepper,
     shuffled: tuple[list[int], np.ndarray, np.ndarray] | None,
@@ -148,7 +148,7 @@ def _stream(
     carry = None
     loader = batch_loader(ds, list(range(len(ds))), batch_size, workers)
     i = 0
-    for batch in track(loader, f"predict {split}", len(loader)):
+    for batch in tracked(loader, progress, f"predict {split}", len(loader)):
         frames = batch["frames"][:, 0]
         n = frames.shape[0]
         seg = segment[i : i + n]
@@ -224,7 +224,7 @@ def reliance(
     shards: Path | ShardSet,
     ecfg: EvalConfig,
     base: metrics.RecordedMetrics,
-    track: Progress = no_progress,
+    progress: Progress = NO_PROGRESS,
 ) -> dict[str, Any]:
     """How much the model leans on each input: the split scored again with one input made
     uninformative at a time (CNN inputs replaced, a kinematics value shuffled across frames,
@@ -238,7 +238,7 @@ def reliance(
             ecfg.split,
             ecfg.batch_size,
             ecfg.workers,
-            track,
+            progress,
             knockout=frozenset({name}),
             seed=ecfg.seed,
         )
@@ -518,7 +518,7 @@ def evaluate(
     shards: Path | ShardSet,
     ecfg: EvalConfig,
     out: Path | None = None,
-    track: Progress = no_progress,
+    progress: Progress = NO_PROGRESS,
     extra: dict[str, Any] | None = None,
     overwrite: bool = True,
 ) -> dict[str, Any]:
@@ -536,7 +536,7 @@ def evaluate(
     identity = _identity(run, shards, config, ecfg)
     if not overwrite:
         _check_replaceable(out, identity)
-    preds = predict_recorded(model, cfg, data, ecfg.split, ecfg.batch_size, ecfg.workers, track)
+    preds = predict_recorded(model, cfg, data, ecfg.split, ecfg.batch_size, ecfg.workers, progress)
     report: dict[str, Any] = {
         "run": str(run),
         "model": cfg.describe(),
@@ -561,7 +561,7 @@ def evaluate(
         base = metrics.recorded_metrics(
             preds.stretches, ecfg.failure_run, ecfg.failure_deviation_deg
         )
-        report["reliance"] = reliance(model, cfg, data, ecfg, base, track)
+        report["reliance"] = reliance(model, cfg, data, ecfg, base, progress)
     if ecfg.segmentation_frames > 0 and cfg.model == "atn" and cfg.seg:
         report["segmentation"] = segmentation_scores(model, cfg, data, ecfg.segmentation_frames)
     model_id = model_id_of(run, config)

@@ -50,7 +50,7 @@ import schemas
 from atn_data import __version__
 from atn_data.errors import BadInputError, OutputExistsError
 from atn_data.flow import DisFlow
-from atn_data.progress import Progress, no_progress
+from atn_data.progress import NO_PROGRESS, Progress, tracked
 from atn_data.safe_write import output_error
 from atn_model import checkpoint as ckpt
 from atn_model import preprocess, reproducibility
@@ -159,7 +159,7 @@ def soft_cross_entropy(logits: Tensor, target: Tensor) -> Tensor:
 
 
 def open_set(
-    path: Path, pcfg: PretrainConfig, track: Progress = no_progress, log: Callable = print
+    path: Path, pcfg: PretrainConfig, progress: Progress = NO_PROGRESS, log: Callable = print
 ) -> segset.SegmentationSet:
     """The set at `path`, rendered there first when it does not exist; refused when it holds a
     road of the sample's test drives."""
@@ -169,16 +169,11 @@ def open_set(
         segset.check_disjoint(plan, CHECKED_SAMPLE_SEEDS)
         path.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        bar = iter(track(range(len(plan)), "rendering", len(plan)))
+        progress.start("rendering", len(plan))
         try:
-            segset.write_segmentation_set(
-                path, plan, pcfg.workers, lambda n: [next(bar, None) for _ in range(n)]
-            )
+            segset.write_segmentation_set(path, plan, pcfg.workers, progress.advance)
         except OSError as exc:
             raise output_error(path, exc) from exc
-        finally:
-            for _ in bar:
-                pass
         mb, secs = path.stat().st_size / 1e6, time.perf_counter() - t0
         log(f"rendered {len(plan)} samples into {path} ({mb:.1f} MB, {secs:.0f} s)")
     if path.is_dir():
@@ -321,7 +316,7 @@ def pretrain(
     set_path: Path | None = None,
     eval_shards: Path | None = None,
     overwrite: bool = False,
-    track: Progress = no_progress,
+    progress: Progress = NO_PROGRESS,
     log: Callable[[str], None] = lambda s: None,
 ) -> PretrainResult:
     """Pretrain SegNet (and the backbone) of the ATN `mcfg` describes into the run folder."""
@@ -335,10 +330,10 @@ def pretrain(
     load0 = os.getloadavg()
     set_path = Path(set_path) if set_path else run / SET_NAME
     if set_path.exists():  # a bad set given is refused before the run folder is made
-        ds = open_set(set_path, pcfg, track, log)
+        ds = open_set(set_path, pcfg, progress, log)
     run.mkdir(parents=True, exist_ok=True)
     if not set_path.exists():
-        ds = open_set(set_path, pcfg, track, log)
+        ds = open_set(set_path, pcfg, progress, log)
     render_cpu = _cpu_s() - cpu0
 
     torch.manual_seed(pcfg.seed)
@@ -379,7 +374,8 @@ def pretrain(
         sums = np.zeros(3)
         source = BatchSource(ds, batches, pcfg, flow, epoch)
         loader = DataLoader(source, batch_size=None, num_workers=pcfg.loader_workers)
-        for k, batch in enumerate(track(loader, f"epoch {epoch + 1}/{pcfg.epochs}", len(batches))):
+        epoch_name = f"epoch {epoch + 1}/{pcfg.epochs}"
+        for k, batch in enumerate(tracked(loader, progress, epoch_name, len(batches))):
             batch = {key: v.to(device) for key, v in batch.items()}
             knock = head is not None and source.rng(k, 1).random() < pcfg.seg_dropout
             parts = _step(model, head, batch, grid, map_shape, pcfg, knock)

@@ -25,7 +25,7 @@ from torch.utils.data import BatchSampler, DataLoader
 from atn_data import __version__, runs
 from atn_data.augment import TrainAugment
 from atn_data.errors import BadInputError, EmptyRecordingError
-from atn_data.progress import Progress, no_progress
+from atn_data.progress import NO_PROGRESS, Progress, tracked
 from atn_data.run_folder import RunFolder, RunRecord
 from atn_data.shard_set import ShardSet, segment_bounds
 from atn_data.windows import WindowDataset
@@ -618,7 +618,7 @@ def _train_batches(
     sums = np.zeros(4)
     n_batches = 0
     describe = f"epoch {epoch + 1}/{s.tcfg.epochs}"
-    batches = progress(loader, describe, len(loader)) if s.d.main else loader
+    batches = tracked(loader, progress, describe, len(loader)) if s.d.main else loader
     for batch in batches:
         parts = train_step(s.model, s.state.opt, batch, s.mcfg, s.tcfg, gen, s.device)
         vals = [float(parts[k].detach()) for k in ("loss", "steer", "seg", "flow")]
@@ -698,7 +698,7 @@ def train(
     mcfg: ModelConfig,
     tcfg: TrainConfig,
     resume: bool = False,
-    track: Progress = no_progress,
+    progress: Progress = NO_PROGRESS,
     log: Callable[[str], None] = lambda s: None,
 ) -> TrainResult:
     """Train one model on `shards` into the run folder `run` (the configs given are not
@@ -708,7 +708,7 @@ def train(
     step = sum(int(r.get("batches", 0)) for r in s.history)
     try:
         for epoch in range(s.start, s.tcfg.epochs):
-            record, step = run_epoch(s, epoch, track, tlog, step)
+            record, step = run_epoch(s, epoch, progress, tlog, step)
             s.history.append(record)
             _end_epoch(s, epoch, tlog, log)
         _finish(s)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import sys
 import traceback
-from collections.abc import Iterable, Iterator
-from typing import Annotated, TypeVar
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Annotated
 
 import typer
 from rich import box
@@ -15,6 +16,7 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
@@ -97,13 +99,29 @@ def table(*columns: tuple[str, str], title: str | None = None) -> Table:
     return t
 
 
-T = TypeVar("T")
+class Bar:
+    """The library's progress hook (`atn_data.progress.Progress`) on a rich progress bar: one
+    task per piece of work, the one before shown complete when the next starts."""
+
+    def __init__(self, bar: Progress) -> None:
+        self.bar = bar
+        self.task: TaskID | None = None
+
+    def start(self, description: str, total: int | None) -> None:
+        if self.task is not None:
+            self.bar.update(self.task, completed=self.bar.tasks[self.task].total or 0)
+        self.task = self.bar.add_task(description, total=total or None)
+
+    def advance(self, n: int) -> None:
+        if self.task is not None:
+            self.bar.advance(self.task, n)
 
 
-def track(items: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
-    """Iterate with a progress bar."""
+@contextmanager
+def bars() -> Iterator[Bar]:
+    """A progress bar in the house style for the length of a library call."""
     with progress() as bar:
-        yield from bar.track(items, total=total, description=description)
+        yield Bar(bar)
 
 
 def report_error(exc: AtnDataError) -> None:

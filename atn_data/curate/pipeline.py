@@ -22,7 +22,7 @@ from atn_data.curate.manifest import COLUMNS, write_manifest
 from atn_data.curate.output import check_output, check_replaceable, staged_output
 from atn_data.curate.report import dropped_totals, write_report
 from atn_data.curate.scan import IMAGE_FORMATS, ClipScan, scan_recording
-from atn_data.curate.shards import AUX_IMAGES, Locations, ShardSet
+from atn_data.curate.shards import AUX_IMAGES, Locations, ShardWriter
 from atn_data.curate.split import TEST, TIME_BLOCK_S, TRAIN, ClipFrames, Split, split_frames
 from atn_data.errors import (
     AtnDataError,
@@ -32,23 +32,8 @@ from atn_data.errors import (
     NoUsableInputError,
 )
 from atn_data.layout import KINEMATICS_FIELDS, STEERING
+from atn_data.progress import NO_PROGRESS, Progress
 from atn_data.reader import RecordingReader
-
-
-class Progress(Protocol):
-    """What the CLI's progress bar offers the pipeline."""
-
-    def start(self, description: str, total: int | None) -> None: ...
-
-    def advance(self, n: int) -> None: ...
-
-
-class _Silent:
-    def start(self, description: str, total: int | None) -> None:
-        pass
-
-    def advance(self, n: int) -> None:
-        pass
 
 
 @dataclass
@@ -191,7 +176,7 @@ class Executor(Protocol):
         folder: Path,
         cfg: CurateConfig,
         progress: Progress,
-    ) -> tuple[ShardSet, list[Locations]]: ...
+    ) -> tuple[ShardWriter, list[Locations]]: ...
 
 
 class LocalExecutor:
@@ -210,8 +195,8 @@ class LocalExecutor:
         folder: Path,
         cfg: CurateConfig,
         progress: Progress,
-    ) -> tuple[ShardSet, list[Locations]]:
-        shards = ShardSet(folder, cfg.shard_frames, cfg.as_parameters())
+    ) -> tuple[ShardWriter, list[Locations]]:
+        shards = ShardWriter(folder, cfg.shard_frames, cfg.as_parameters())
         progress.start("writing shards", int(sum(f.keep.sum() for f in filters)))
         locs = [
             shards.write_clip(s, f.keep, progress.advance)
@@ -330,7 +315,7 @@ def _report(
     filters: list[ClipFilter],
     df: pl.DataFrame,
     split: Split,
-    shards: ShardSet,
+    shards: ShardWriter,
     errors: list[AtnDataError],
     cfg: CurateConfig,
     steering_frame: str,
@@ -409,7 +394,7 @@ def curate(
     inputs or options and not `overwrite` (nothing is written then). `executor` runs the
     per-clip scans and the shard writes (this process by default; atn_data.ray_exec on Ray):
     the same bytes either way."""
-    progress = progress or _Silent()
+    progress = progress or NO_PROGRESS
     executor = executor or LocalExecutor()
     check_output(out)
     check_replaceable(out, inputs, _parameters(cfg), overwrite)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +27,7 @@ from atn_data.layout import (
     PROVENANCE,
     STEERING,
 )
+from atn_data.progress import Advance
 from atn_data.reader import (
     PayloadError,
     RecordingReader,
@@ -35,7 +36,6 @@ from atn_data.reader import (
     payload_error,
 )
 
-ProgressFn = Callable[[int], None]
 SIGNAL_TOPICS = (STEERING, KINEMATICS, CONTROLS, LABELS)
 IMAGE_FORMATS = ("jpeg", "png")
 # Side cameras carried beside a front camera (Udacity's left and right), by manifest name.
@@ -234,7 +234,7 @@ def _stream(
     camera: str,
     sides: dict[str, str],
     file_order: bool,
-    progress: ProgressFn | None,
+    progress: Advance | None,
 ) -> _Scanner:
     scanner = _Scanner(path, camera, sides)
     tick = 0
@@ -251,7 +251,7 @@ def _stream(
 
 
 def scan_recording(
-    path: Path, progress: ProgressFn | None = None, side_cameras: bool = True
+    path: Path, progress: Advance | None = None, side_cameras: bool = True
 ) -> ClipScan:
     """Read one recording of the layout; raises a BadInputError subclass naming it when it
     cannot be curated (not an MCAP of the layout, no camera, no steering, no frames). With

@@ -11,7 +11,7 @@ the manifest.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,10 +23,10 @@ from atn_data.curate.scan import SIDE_CAMERAS, ClipScan, iter_payloads
 from atn_data.errors import NotARecordingError
 from atn_data.layout import KINEMATICS_FIELDS, LABELS, PROVENANCE, RecordingWriter
 from atn_data.offsets import message_locations, read_at
+from atn_data.progress import Advance
 
 SHARD_MAX_BYTES = 1 << 30  # a second bound besides --shard-frames: no shard over 1 GiB
 CURATE_METADATA = "atn_data.curate"
-ProgressFn = Callable[[int], None]
 # Images a shard may carry beside each frame, by manifest name (`<name>_offset`/`_length`).
 AUX_IMAGES = ("label", *SIDE_CAMERAS)
 
@@ -49,7 +49,7 @@ def aux_index(scan: ClipScan) -> dict[str, np.ndarray]:
 class Locations:
     """Where each kept frame of a clip ended up (arrays in kept-frame order)."""
 
-    shard: list[int] = field(default_factory=list)  # index into ShardSet.names
+    shard: list[int] = field(default_factory=list)  # index into ShardWriter.names
     index: list[int] = field(default_factory=list)  # frame number inside the shard
     frame_offset: list[int] = field(default_factory=list)
     frame_length: list[int] = field(default_factory=list)
@@ -159,7 +159,7 @@ def kept_sizes(scan: ClipScan, keep: np.ndarray) -> np.ndarray:
     return sizes
 
 
-class ShardSet:
+class ShardWriter:
     """Writes shards into `folder`, numbered in the order clips are given, from `first` (a
     shard written on its own, as a Ray task does, knows its number beforehand)."""
 
@@ -194,7 +194,7 @@ class ShardSet:
         _locate(shard, scan, loc, shard_id)
 
     def write_clip(
-        self, scan: ClipScan, keep: np.ndarray, progress: ProgressFn | None = None
+        self, scan: ClipScan, keep: np.ndarray, progress: Advance | None = None
     ) -> Locations:
         """Copy the kept frames of one clip (mask over its frames) into new shards."""
         loc = Locations()

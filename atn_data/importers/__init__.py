@@ -22,7 +22,6 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    ProgressFn,
     check_source,
     is_current,
     open_source,
@@ -35,6 +34,7 @@ from atn_data.importers.udacity import LOG_NAME, import_udacity
 from atn_data.importers.udacity import source_files as udacity_source_files
 from atn_data.importers.udacity_bag import import_udacity_bag
 from atn_data.importers.udacity_bag import message_count as bag_message_count
+from atn_data.progress import Advance
 
 FORMATS = ("auto", "comma", "comma2k19", "udacity", "donkey", "udacity-bag")
 
@@ -294,7 +294,7 @@ def run_job(
     out_dir: Path,
     options: ImportOptions,
     overwrite: bool = False,
-    progress: ProgressFn | None = None,
+    progress: Advance | None = None,
 ) -> ImportResult:
     """Import one clip into `out_dir/<clip>.mcap`, unless an identical import is already there."""
     out_path = out_dir / job.output_name

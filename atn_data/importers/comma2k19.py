@@ -43,7 +43,6 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    ProgressFn,
     check_source,
     encode_bgr,
     make_provenance,
@@ -51,6 +50,7 @@ from atn_data.importers.common import (
     source_file_entry,
 )
 from atn_data.layout import CAMERA_FRONT, RecordingWriter
+from atn_data.progress import Advance
 
 VIDEO = "video.hevc"
 FRAME_TIMES = "global_pose/frame_times"
@@ -169,7 +169,7 @@ def _frame_times(segment: Path) -> np.ndarray:
 
 
 def import_comma2k19(
-    job: ImportJob, out_path: Path, options: ImportOptions, progress: ProgressFn | None = None
+    job: ImportJob, out_path: Path, options: ImportOptions, progress: Advance | None = None
 ) -> ImportResult:
     """Import one segment into `out_path` (atomically), decoding the video frame by frame."""
     segment = job.sources["segment"]

@@ -37,7 +37,6 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    ProgressFn,
     check_source,
     jpeg_decodes,
     make_provenance,
@@ -47,6 +46,7 @@ from atn_data.importers.common import (
 )
 from atn_data.importers.udacity import folder_entry
 from atn_data.layout import CAMERA_FRONT, RecordingWriter
+from atn_data.progress import Advance
 
 MANIFEST = "manifest.json"
 IMAGES = "images"
@@ -178,7 +178,7 @@ def import_donkey(
     job: ImportJob,
     out_path: Path,
     options: ImportOptions,
-    progress: ProgressFn | None = None,
+    progress: Advance | None = None,
 ) -> ImportResult:
     """Import one tub into `out_path` (atomically). Images pass through untouched."""
     tub = job.sources["tub"]

@@ -30,13 +30,13 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    ProgressFn,
     check_source,
     encode_bgr,
     jpeg_decodes,
     make_provenance,
 )
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
+from atn_data.progress import Advance
 from schemas.constants import LINCOLN_MKZ_STEER_RATIO
 
 STEERING_REPORT = "/vehicle/steering_report"
@@ -130,7 +130,7 @@ class _Imu:
 
 
 def import_udacity_bag(
-    job: ImportJob, out_path: Path, options: ImportOptions, progress: ProgressFn | None = None
+    job: ImportJob, out_path: Path, options: ImportOptions, progress: Advance | None = None
 ) -> ImportResult:
     """Import one bag into `out_path` (atomically), one message at a time in bag order."""
     bag = job.sources["bag"]

@@ -6,15 +6,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import polars as pl
-
 from atn_data import layout
-from atn_data.curate import read_manifest
 from atn_data.errors import AtnDataError, NoUsableInputError
+from atn_data.progress import Progress
 from atn_data.reader import RecordingReader
+from atn_data.shard_set import ShardSet
 from atn_data.view import inputs
 from atn_data.view.blueprint import ClipLayout, RunLayout, default_blueprint
-from atn_data.view.context import ProgressFactory, ViewContext, ViewOptions
+from atn_data.view.context import ViewContext, ViewOptions
 from atn_data.view.recording import clip_id_of, log_recording
 from atn_data.view.run import curve_groups, epochs, linked_shards, log_run, predictions
 from atn_data.view.shards import clips_of, log_shards, read_report
@@ -55,12 +54,12 @@ def _plan_shards(
 ) -> None:
     """Each clip of the folder gets a curation lane; a clip not seen in a recording takes its
     channels from its first shard."""
-    manifest = read_manifest(folder)
-    for clip in clips_of(manifest, read_report(folder)):
+    shards = ShardSet(folder)
+    for clip in clips_of(shards, read_report(folder)):
         if only is not None and clip not in only:
             continue
         if clip not in clips or not clips[clip].cameras:
-            names = manifest.filter(pl.col("clip") == clip)["shard"].sort().to_list()
+            names = shards.shard_names(clip)
             if names and (folder / names[0]).is_file():
                 _plan_recording(folder / names[0], options, clips).kept_frames_only = True
         clips.setdefault(clip, ClipLayout(clip)).curation = True
@@ -136,7 +135,7 @@ def view(
     paths: list[str | Path],
     session: ViewSession,
     options: ViewOptions | None = None,
-    progress: ProgressFactory | None = None,
+    progress: Progress | None = None,
 ) -> ViewSummary:
     """Log `paths` (recordings, folders of them, shards folders, training runs) to an open
     session, with the default blueprint. Inputs that cannot be used are skipped and listed in
@@ -159,7 +158,7 @@ def save_rrd(
     paths: list[str | Path],
     out: str | Path,
     options: ViewOptions | None = None,
-    progress: ProgressFactory | None = None,
+    progress: Progress | None = None,
 ) -> ViewSummary:
     """Write the view of `paths` to the .rrd file `out` (atomically): what other commands call
     to leave a file the user opens with `rerun out.rrd`."""

@@ -14,12 +14,10 @@ import rerun as rr
 
 from atn_data.errors import AtnDataError
 from atn_data.layout import IMAGE_TOPICS, JSON_TOPICS
+from atn_data.progress import Advance, Progress
 from atn_data.view.columns import ColumnLogger
 
 KNOWN_TOPICS = (*IMAGE_TOPICS, *JSON_TOPICS)
-
-# A progress factory takes a description and a total and returns a function to advance by n.
-ProgressFactory = Callable[[str, int], Callable[[int], None]]
 
 
 class ViewOptionError(AtnDataError):
@@ -102,7 +100,7 @@ class ViewContext:
 
     rec: rr.RecordingStream
     options: ViewOptions = field(default_factory=ViewOptions)
-    progress: ProgressFactory | None = None
+    progress: Progress | None = None
     logger: ColumnLogger = field(init=False)
     clips: dict[str, ClipIndex] = field(default_factory=dict)
     _static: set[str] = field(default_factory=set)
@@ -117,7 +115,9 @@ class ViewContext:
             self._static.add(entity)
             self.rec.log(entity, make(), static=True)
 
-    def advance(self, description: str, total: int) -> Callable[[int], None]:
+    def advance(self, description: str, total: int) -> Advance:
+        """Start showing a piece of work; what to call as it gets done."""
         if self.progress is None:
             return lambda _n: None
-        return self.progress(description, total)
+        self.progress.start(description, total)
+        return self.progress.advance

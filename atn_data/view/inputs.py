@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from atn_data.errors import AtnDataError, BadInputError
+from atn_data.run_folder import RunFolder
 
 RECORDING, SHARDS, RUN = "recording", "shards", "run"
 _ORDER = {RECORDING: 0, SHARDS: 1, RUN: 2}
@@ -45,12 +46,9 @@ def is_shards(folder: Path) -> bool:
     return (folder / "manifest.parquet").is_file()
 
 
-RUN_MARKS = ("metrics.json", "model.safetensors", "last.safetensors", "predictions")
-
-
 def is_run(folder: Path) -> bool:
     """config.json beside the weights, the curves or evaluation's predictions/ folder."""
-    return (folder / "config.json").is_file() and any((folder / m).exists() for m in RUN_MARKS)
+    return RunFolder(folder).is_run()
 
 
 def classify(path: str | Path) -> list[Source]:

@@ -13,15 +13,13 @@ import rerun as rr
 
 from atn_data.errors import BadInputError
 from atn_data.reader import RecordingReader
+from atn_data.run_folder import RunFolder
 from atn_data.view import entities as ent
 from atn_data.view.context import ViewContext
 from atn_data.view.inputs import is_shards
 from atn_data.view.recording import clip_id_of, log_recording
 from atn_data.view.shards import log_shards
 
-CONFIG = "config.json"
-METRICS = "metrics.json"
-TRAIN_RRD = "train.rrd"
 # Bookkeeping fields of an epoch record, not curves.
 NOT_CURVES = frozenset({"epoch", "samples", "batches", "seconds", "step", "steps"})
 
@@ -39,7 +37,7 @@ def _read_json(path: Path) -> Any:
 
 def epochs(run: Path) -> list[dict[str, Any]]:
     """The epoch records of metrics.json (`{"epochs": [...]}`); none before the first epoch."""
-    path = run / METRICS
+    path = RunFolder(run).metrics
     if not path.exists():
         return []
     data = _read_json(path)
@@ -112,8 +110,9 @@ def log_curves(ctx: ViewContext, run: Path, records: list[dict[str, Any]]) -> No
 
 
 def _config_document(run: Path) -> rr.TextDocument:
-    text = json.dumps(_read_json(run / CONFIG), indent=2, sort_keys=True)
-    extra = f"\n\nTraining log: `{run / TRAIN_RRD}`" if (run / TRAIN_RRD).exists() else ""
+    folder = RunFolder(run)
+    text = json.dumps(_read_json(folder.config), indent=2, sort_keys=True)
+    extra = f"\n\nTraining log: `{folder.train_rrd}`" if folder.train_rrd.exists() else ""
     return rr.TextDocument(
         f"# run {run.name}\n\n```json\n{text}\n```{extra}", media_type="text/markdown"
     )

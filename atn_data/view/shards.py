@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import polars as pl
+import numpy as np
 
-from atn_data.curate import read_manifest
 from atn_data.errors import BadInputError
+from atn_data.shard_set import ShardSet
 from atn_data.view import entities as ent
 from atn_data.view.context import ClipIndex, ViewContext, time_window
 from atn_data.view.recording import log_recording
@@ -58,18 +58,11 @@ def _periods_ns(report: dict[str, Any]) -> dict[str, int]:
     return out
 
 
-def decisions(
-    manifest: pl.DataFrame, report: dict[str, Any], folder: Path
-) -> dict[str, list[Decision]]:
+def decisions(shards: ShardSet, report: dict[str, Any], folder: Path) -> dict[str, list[Decision]]:
     """Per clip, its kept segments and dropped stretches in time order."""
     periods = _periods_ns(report)
-    kept = (
-        manifest.group_by("clip", "segment", "split")
-        .agg(pl.col("log_time_ns").min().alias("lo"), pl.col("log_time_ns").max().alias("hi"))
-        .sort("clip", "lo")
-    )
     out: dict[str, list[Decision]] = {}
-    for clip, _segment, split, lo, hi in kept.iter_rows():
+    for clip, _segment, split, lo, hi in shards.kept_stretches():
         end = hi + periods.get(clip, 1)
         out.setdefault(clip, []).append(Decision(lo, end, f"{KEPT} ({split})"))
     for s in report["dropped"]:
@@ -94,29 +87,28 @@ def log_decisions(ctx: ViewContext, index: ClipIndex, items: list[Decision]) -> 
             ctx.logger.state(entity, d.end_ns, index.frame_of(d.end_ns), None)
 
 
-def _log_weights(ctx: ViewContext, index: ClipIndex, rows: pl.DataFrame) -> None:
+def _log_weights(ctx: ViewContext, index: ClipIndex, weights: list[tuple[int, Any]]) -> None:
     """The balancing repeat weight of each kept frame."""
     entity = f"{index.root}/{ent.BALANCE_WEIGHT}"
     lo, hi = index.window
-    for t, w in rows.select("log_time_ns", "weight").iter_rows():
+    for t, w in weights:
         if w is not None and (lo is None or t >= lo) and (hi is None or t < hi):
             ctx.logger.scalar(entity, t, index.frame_of(t), w)
 
 
-def clips_of(manifest: pl.DataFrame, report: dict[str, Any]) -> list[str]:
+def clips_of(shards: ShardSet, report: dict[str, Any]) -> list[str]:
     """Clips in the order curation saw them: report inputs first, then any others."""
     order = [i["clip"] for i in report.get("inputs", []) if i.get("clip")]
     seen = set(order)
-    order += [c for c in manifest["clip"].unique(maintain_order=True).to_list() if c not in seen]
+    order += [c for c in shards.clips_in_order() if c not in seen]
     order += [str(s["clip"]) for s in report["dropped"] if str(s["clip"]) not in set(order)]
     return list(dict.fromkeys(order))
 
 
-def _shards_index(ctx: ViewContext, clip: str, rows: pl.DataFrame, folder: Path) -> ClipIndex:
+def _shards_index(ctx: ViewContext, clip: str, times: list[int], folder: Path) -> ClipIndex:
     """Without the recording, a clip's frame timeline counts its kept frames."""
-    times = rows["log_time_ns"].sort()
-    index = ClipIndex(clip, ent.clip_root(clip), int(times[0]), times.to_list(), source=str(folder))
-    index.window = time_window(ctx.options, index.start_ns, times.to_numpy())
+    index = ClipIndex(clip, ent.clip_root(clip), int(times[0]), times, source=str(folder))
+    index.window = time_window(ctx.options, index.start_ns, np.asarray(times))
     ctx.clips[clip] = index
     return index
 
@@ -125,17 +117,17 @@ def log_shards(ctx: ViewContext, folder: str | Path, only: set[str] | None = Non
     """Log a curated shards folder (or only the clips `only`): kept frames (unless the clip's
     recording is already logged), curation decisions and balancing weights."""
     folder = Path(folder)
-    manifest = read_manifest(folder)
+    shards = ShardSet(folder)
     report = read_report(folder)
-    stretches = decisions(manifest, report, folder)
-    for clip in clips_of(manifest, report):
+    stretches = decisions(shards, report, folder)
+    for clip in clips_of(shards, report):
         if only is not None and clip not in only:
             continue
-        rows = manifest.filter(pl.col("clip") == clip)
+        times = shards.frame_times_ns(clip)
         index = ctx.clips.get(clip)
-        if (index is None or not index.camera_times) and rows.height:
-            index = _shards_index(ctx, clip, rows, folder)
-            for name in rows["shard"].unique(maintain_order=True).sort().to_list():
+        if (index is None or not index.camera_times) and times:
+            index = _shards_index(ctx, clip, times, folder)
+            for name in shards.shard_names(clip):
                 shard = folder / name
                 if not shard.is_file():
                     raise BadInputError(shard, "shard named in the manifest is missing")
@@ -144,4 +136,4 @@ def log_shards(ctx: ViewContext, folder: str | Path, only: set[str] | None = Non
             index = ClipIndex(clip, ent.clip_root(clip), 0, None)
             ctx.clips[clip] = index
         log_decisions(ctx, index, stretches.get(clip, []))
-        _log_weights(ctx, index, rows)
+        _log_weights(ctx, index, shards.weights(clip))

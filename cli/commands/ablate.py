@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from atn_model.config import TrainConfig
-from cli.common import console, track
+from cli.common import bars, console
 
 # The rows' keys as atn_model.ablate.ROW_KEYS names them, written out so that `--help` need not
 # import torch (tests/cli/test_startup.py checks that the two agree).
@@ -208,7 +208,8 @@ def ablate_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    table = ablate_seeds(acfg, seed_list, track=track, log=_log)
+    with bars() as shown:
+        table = ablate_seeds(acfg, seed_list, progress=shown, log=_log)
     text = seed_table.markdown(table) if "seeds" in table else markdown(table)
     console.print(text, highlight=False, markup=False, soft_wrap=True)
     console.print(f"wrote {out}/table.md and {out}/table.json", highlight=False)

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.progress import Progress, TaskID
 
 from atn_data.curate.config import CurateConfig
 from atn_data.errors import NoUsableInputError
@@ -20,30 +19,13 @@ from cli.common import (
     ExecutorOption,
     RayAddressOption,
     State,
+    bars,
     check_executor,
     console,
     err_console,
-    progress,
     report_error,
     warn,
 )
-
-
-class _Bar:
-    """The pipeline's progress hook on a rich progress bar: one task per stage."""
-
-    def __init__(self, bar: Progress) -> None:
-        self.bar = bar
-        self.task: TaskID | None = None
-
-    def start(self, description: str, total: int | None) -> None:
-        if self.task is not None:
-            self.bar.update(self.task, completed=self.bar.tasks[self.task].total or 0)
-        self.task = self.bar.add_task(description, total=total or None)
-
-    def advance(self, n: int) -> None:
-        if self.task is not None:
-            self.bar.advance(self.task, n)
 
 
 def _patterns(values: list[str] | None) -> tuple[str, ...]:
@@ -147,8 +129,8 @@ def curate_cmd(
         raise typer.BadParameter(str(exc)) from exc
     check_executor(executor, ray_address)
     try:
-        with _executor(executor, ray_address) as run, progress() as bar:
-            result = curate(inputs, out, cfg, _Bar(bar), overwrite=overwrite, executor=run)
+        with _executor(executor, ray_address) as run, bars() as shown:
+            result = curate(inputs, out, cfg, shown, overwrite=overwrite, executor=run)
     except NoUsableInputError as exc:
         for err in exc.errors:
             report_error(err)

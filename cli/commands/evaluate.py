@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli.common import NAME, NUMBER, console, table, track
+from cli.common import NAME, NUMBER, bars, console, table
 
 
 def _fmt(v: Any, digits: int = 2) -> str:
@@ -170,7 +170,8 @@ def evaluate_cmd(
         seed=seed,
         reliance=reliance,
     )
-    report = evaluate(run, shards, ecfg, out=out, track=track, overwrite=overwrite)
+    with bars() as shown:
+        report = evaluate(run, shards, ecfg, out=out, progress=shown, overwrite=overwrite)
     if as_json:
         typer.echo(json.dumps(report, indent=2))
     else:

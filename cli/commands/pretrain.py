@@ -10,7 +10,7 @@ import typer
 
 from atn_data.errors import BadInputError
 from atn_model.config import ModelConfig
-from cli.common import NAME, NUMBER, console, table, track
+from cli.common import NAME, NUMBER, bars, console, table
 
 # atn_sim.segmentation_set.DEFAULT_FRAMES / DEFAULT_HELDOUT_PER_KIND, written out so that
 # `--help` need not import the simulator; tests/cli/test_pretrain.py checks that they agree.
@@ -146,9 +146,10 @@ def pretrain_cmd(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    result = pretrain(
-        out, mcfg, pcfg, set_path, eval_shards, overwrite=overwrite, track=track, log=_log
-    )
+    with bars() as shown:
+        result = pretrain(
+            out, mcfg, pcfg, set_path, eval_shards, overwrite=overwrite, progress=shown, log=_log
+        )
     _print_scores(result.heldout, result.shards)
     t = result.timing
     console.print(

@@ -8,9 +8,10 @@ from typing import Annotated
 import typer
 
 from atn_data.errors import OutputError
+from atn_data.run_folder import RunFolder
 from atn_data.safe_write import prepare_output_folder
 from atn_model.config import ModelConfig, TrainConfig
-from cli.common import console, track
+from cli.common import bars, console
 
 # atn_model.train.DEFAULT_SIDE_CAMERAS_DEG, written out so that `--help` need not import torch;
 # tests/cli/test_startup.py checks that the two agree.
@@ -188,7 +189,8 @@ def train_cmd(
     created = not out.exists()
     prepare_output_folder(out)
     try:
-        result = train(shards, out, mcfg, tcfg, resume=resume, track=track, log=_log)
+        with bars() as shown:
+            result = train(shards, out, mcfg, tcfg, resume=resume, progress=shown, log=_log)
     except OutputError:
         _drop_unstarted(out, created)
         raise
@@ -199,11 +201,10 @@ def train_cmd(
 def _drop_unstarted(run: Path, created: bool) -> None:
     """A run that could not write its first checkpoint leaves no config.json behind (and no
     folder, when this command made it)."""
-    from atn_model import checkpoint as ckpt  # torch: only when training
-
-    if (run / ckpt.LAST).exists() or (run / ckpt.MODEL).exists():
+    folder = RunFolder(run)
+    if folder.started():
         return
-    (run / ckpt.CONFIG).unlink(missing_ok=True)
+    folder.config.unlink(missing_ok=True)
     if created and run.is_dir() and not any(run.iterdir()):
         run.rmdir()
 

@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import Progress
 
 from atn_data.errors import AtnDataError, NoUsableInputError
-from cli.common import BAD_INPUT, console, progress, report_error
-
-
-def _progress_factory(bar: Progress) -> Callable[[str, int], Callable[[int], None]]:
-    def start(description: str, total: int) -> Callable[[int], None]:
-        task = bar.add_task(description, total=total or None)
-        return lambda n: bar.advance(task, n)
-
-    return start
+from cli.common import BAD_INPUT, bars, console, report_error
 
 
 def _say(message: str) -> None:
@@ -85,8 +75,8 @@ def view_cmd(
         with ViewSession(mode, save_path=save, web_port=web_port, grpc_port=grpc_port) as s:
             if s.url:
                 _say(f"web viewer: {s.url}")
-            with progress() as bar:
-                summary = view(paths, s, options, _progress_factory(bar))
+            with bars() as shown:
+                summary = view(paths, s, options, shown)
     except NoUsableInputError as exc:
         for err in exc.errors:
             report_error(err)

@@ -21,7 +21,7 @@ from atn_data.curate import shards as shards_mod
 from atn_data.curate.config import CurateConfig
 from atn_data.curate.filters import filter_clip
 from atn_data.curate.scan import scan_recording
-from atn_data.curate.shards import ShardSet, kept_sizes, shard_bounds
+from atn_data.curate.shards import ShardWriter, kept_sizes, shard_bounds
 from atn_data.errors import NotARecordingError
 from atn_data.importers import ImportOptions, discover_all, run_job
 from tests.fixtures.recordings import Phase, write_no_camera, write_udacity
@@ -135,7 +135,7 @@ def test_shards_planned_apart_are_cut_where_one_writer_cuts_them(tmp_path, monke
     keep = filter_clip(scan, CurateConfig(min_speed_mph=0)).keep
     sizes = kept_sizes(scan, keep)
     monkeypatch.setattr(shards_mod, "SHARD_MAX_BYTES", int(sizes[:5].sum()))
-    written = ShardSet(tmp_path / "out", 8, {})
+    written = ShardWriter(tmp_path / "out", 8, {})
     (tmp_path / "out").mkdir()
     written.write_clip(scan, keep)
     bounds = shard_bounds(sizes, 8)
