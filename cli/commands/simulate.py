@@ -11,6 +11,7 @@ import typer
 
 from cli.commands.drive import DEFAULT_THREADS, ThreadsOption, check_threads, use_threads
 from cli.common import console, error_line, progress
+from schemas.measures import failures_per_10km
 
 # The simulator sends telemetry as fast as answers come; the built-in one steps its world by
 # this much per telemetry frame, the Udacity recordings' ~15 Hz.
@@ -62,7 +63,8 @@ def _connect(
             error_line(f"cannot connect to {url}: {exc}")
             raise typer.Exit(EXIT_NO_SERVER) from None
     km_done = sim.distance_m / 1000
-    per10 = sim.failures / km_done * 10 if km_done > 0 else float("nan")
+    per10 = failures_per_10km(sim.failures, km=km_done)
+    per10 = float("nan") if per10 is None else per10
     console.print(
         f"{track} via {urlsplit(url).netloc}: {per10:.2f} failures per 10 km ({sim.failures} in "
         f"{km_done:.2f} km, {fps:g} Hz, camera center); {len(report.steers)} frames steered "
