@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -22,29 +22,22 @@ from atn_data.run_folder import RunFolder, RunRecord
 from atn_data.shard_set import ShardSet
 from atn_model import checkpoint as ckpt
 from atn_model import reproducibility
-from atn_model.config import ModelConfig, TrainConfig, model_config_of_run
-from atn_model.evaluate import SIM_TRACKS, EvalConfig, evaluate, evaluate_constant
+from atn_model.config import PRESETS as PRESETS  # re-exported: the rows, AblateConfig and the
+from atn_model.config import ROW_KEYS as ROW_KEYS  # presets live in atn_model.config, which
+from atn_model.config import (
+    ROWS,
+    SIM_TRACKS,
+    AblateConfig,
+    EvalConfig,
+    ModelConfig,
+    Row,
+    TrainConfig,
+    model_config_of_run,
+)
+from atn_model.config import AblatePreset as AblatePreset  # the CLI reads without torch
+from atn_model.evaluate import evaluate, evaluate_constant
 from atn_model.train import side_cameras, train
 
-
-@dataclass(frozen=True)
-class Row:
-    key: str
-    name: str
-    model: ModelConfig
-
-
-ROWS = (
-    Row("nvidia", "NVIDIA", ModelConfig(model="nvidia")),
-    Row("no-seg", "ATN w/o Image Segmentation", ModelConfig(seg=False)),
-    Row("no-lstm", "ATN w/o LSTM", ModelConfig(lstm=False)),
-    Row("no-flow", "ATN w/o Optical Flow", ModelConfig(flow="none")),
-    Row("no-kinematics", "ATN w/o Vehicle Kinematic", ModelConfig(kinematics=False)),
-    Row("base", "ATN w/ base", ModelConfig(backbone="base")),
-    Row("vgg", "ATN w/ VGG", ModelConfig(backbone="vgg")),
-    Row("resnet", "ATN w/ Res", ModelConfig(backbone="resnet")),
-)
-ROW_KEYS = tuple(r.key for r in ROWS)
 # The floor of every column: the train split's mean steering, always the table's first row.
 CONSTANT_KEY, CONSTANT_NAME = "constant", "Constant (train mean)"
 
@@ -60,30 +53,6 @@ PAPER = {
     "vgg": ((0.92, 1.13), (0.21, 0.29), (0, 1.0, 2.4), (2.37, 3.24), (0.71, 0.82), 3.7),
     "resnet": ((0.88, 1.09), (0.20, 0.27), (0, 0.9, 2.3), (2.23, 3.12), (0.65, 0.77), 3.4),
 }
-
-
-@dataclass
-class AblateConfig:
-    sim: Path | None = None
-    comma: Path | None = None
-    out: Path = Path("ablation")
-    rows: tuple[str, ...] = ROW_KEYS
-    train: TrainConfig = field(default_factory=TrainConfig)
-    pretrained: dict[str, str | None] | None = None  # backbone -> ImageNet safetensors
-    closed_loop_km: float = 1.0
-    eval_workers: int = 0
-    flow_stabilise: bool = True  # ATN rows with flow: median-subtracted (False: the paper's raw)
-    # A run whose weights every ATN row starts from (`atn-data pretrain`'s SegNet and backbone,
-    # as the paper pretrains SegNet before fine-tuning); None: from scratch.
-    init_from: str | None = None
-    freeze_segnet: bool = False  # ATN rows with SegNet keep init_from's SegNet as loaded
-
-    def __post_init__(self) -> None:
-        unknown = set(self.rows) - set(ROW_KEYS)
-        if unknown:
-            raise ValueError(f"unknown rows {sorted(unknown)}; choose from {', '.join(ROW_KEYS)}")
-        if self.freeze_segnet and not self.init_from:
-            raise ValueError("--freeze-segnet needs --init-from (a SegNet to keep)")
 
 
 def column_of(shards: Path) -> str:
@@ -451,22 +420,6 @@ def ablate(
     ckpt.write_json(acfg.out / "table.json", table)
     ckpt.atomic_write(acfg.out / "table.md", markdown(table).encode())
     return table
-
-
-@dataclass(frozen=True)
-class AblatePreset:
-    """Named settings of `ablate --preset`: rows, training budget, closed loop, seeds."""
-
-    rows: tuple[str, ...]
-    epochs: int
-    samples_per_epoch: int | None
-    closed_loop_km: float
-    seeds: tuple[int, ...]
-
-
-# `sample --preset benchmark`'s data: NVIDIA and the full ATN over three seeds, 5 km of closed
-# loop per track and seed (one failure is 2 per 10 km, 0.67 in the mean over the seeds).
-PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2))}
 
 
 def ablate_seeds(

@@ -1,12 +1,20 @@
-"""Model and training configurations: plain dataclasses, stored as JSON next to the weights so a
-run folder says exactly what was built and how it was trained."""
+"""Model, training, evaluation, pretraining and ablation configurations: plain dataclasses,
+stored as JSON next to the weights so a run folder says exactly what was built and how it was
+trained. They import only the standard library and the `schemas` ground floor, so the CLI reads
+its options' defaults from them without loading torch (`atn-data ... --help`)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 from typing import Any, Literal
 
-from schemas.constants import KINEMATICS_INPUTS
+from schemas.constants import (
+    KINEMATICS_INPUTS,
+    SEGMENTATION_SET_FRAMES,
+    SEGMENTATION_SET_HELDOUT_PER_KIND,
+)
+from schemas.measures import FAILURE_DEVIATION_DEG, FAILURE_RUN
 
 Backbone = Literal["base", "vgg", "resnet"]
 Flow = Literal["dis", "learned", "none"]
@@ -168,6 +176,136 @@ class TrainConfig:
             raise ValueError("side-cameras must be >= 0 degrees (0 disables)")
         if self.side_offset_m is not None and not self.side_offset_m > 0:
             raise ValueError("side-offset-m must be > 0")
+
+
+# The built-in simulator's tracks evaluation drives in closed loop, in Table 1's order.
+SIM_TRACKS = ("desert", "suburb", "mountain")
+
+
+@dataclass
+class EvalConfig:
+    """How to score a run (`atn_model.evaluate`)."""
+
+    split: str = "test"
+    batch_size: int = 64
+    workers: int = 0
+    failure_run: int = FAILURE_RUN
+    failure_deviation_deg: float = FAILURE_DEVIATION_DEG
+    closed_loop: bool = True
+    closed_loop_km: float = 1.0
+    tracks: tuple[str, ...] = SIM_TRACKS
+    seed: int = 0
+    log_predictions: bool = True
+    device: str = "auto"  # as train: CUDA when present, else CPU
+    reliance: bool = False  # score again with each input knocked out (one pass per input)
+    segmentation_frames: int = 120  # labelled frames per track for the segmentation scores
+
+
+@dataclass
+class PretrainConfig:
+    """How to pretrain (`atn_model.pretrain`; the set's size matters only when it is rendered
+    there)."""
+
+    epochs: int = 6
+    batch_size: int = 32
+    lr: float = 1e-3
+    betas: tuple[float, float] = (0.9, 0.999)
+    backbone: bool = True  # also the backbone, with the region head
+    region_weight: float = 0.5
+    region_rows: int = 3
+    seg_dropout: float = 0.5
+    augment: bool = True  # flip and HSV brightness, as train's TrainAugment
+    brightness_range: tuple[float, float] = (0.25, 1.25)
+    frames: int = SEGMENTATION_SET_FRAMES
+    heldout_per_kind: int = SEGMENTATION_SET_HELDOUT_PER_KIND
+    set_seed: int = 0
+    workers: int = 2  # render processes
+    # Batches decoded (JPEG, DIS flow, augmentation) in this many processes beside training.
+    loader_workers: int = 1
+    # torch's threads while pretraining (0: leave torch's choice). One: on a shared 2-core
+    # machine two OpenMP threads spin-wait against each other and every other process; at load
+    # 12 a step took 5x the CPU time and 6x the wall time of one thread. The loader process
+    # keeps the second core busy.
+    threads: int = 1
+    seed: int = 0
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        self.betas = tuple(self.betas)
+        self.brightness_range = tuple(self.brightness_range)
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch size must be >= 1")
+        if self.region_rows < 1:
+            raise ValueError("region rows must be >= 1")
+        if not 0.0 <= self.seg_dropout <= 1.0:
+            raise ValueError("seg-dropout must be in [0, 1]")
+        if self.loader_workers < 0 or self.threads < 0:
+            raise ValueError("loader workers and threads must be >= 0")
+        if self.frames < 1 or self.heldout_per_kind < 1:
+            raise ValueError("frames and held-out frames per kind must be >= 1")
+
+
+# -- the ablation (`atn_model.ablate`): Table 1's rows and how they are trained ----------------
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str
+    name: str
+    model: ModelConfig
+
+
+ROWS = (
+    Row("nvidia", "NVIDIA", ModelConfig(model="nvidia")),
+    Row("no-seg", "ATN w/o Image Segmentation", ModelConfig(seg=False)),
+    Row("no-lstm", "ATN w/o LSTM", ModelConfig(lstm=False)),
+    Row("no-flow", "ATN w/o Optical Flow", ModelConfig(flow="none")),
+    Row("no-kinematics", "ATN w/o Vehicle Kinematic", ModelConfig(kinematics=False)),
+    Row("base", "ATN w/ base", ModelConfig(backbone="base")),
+    Row("vgg", "ATN w/ VGG", ModelConfig(backbone="vgg")),
+    Row("resnet", "ATN w/ Res", ModelConfig(backbone="resnet")),
+)
+ROW_KEYS = tuple(r.key for r in ROWS)
+
+
+@dataclass
+class AblateConfig:
+    sim: Path | None = None
+    comma: Path | None = None
+    out: Path = Path("ablation")
+    rows: tuple[str, ...] = ROW_KEYS
+    train: TrainConfig = field(default_factory=TrainConfig)
+    pretrained: dict[str, str | None] | None = None  # backbone -> ImageNet safetensors
+    closed_loop_km: float = 1.0
+    eval_workers: int = 0
+    flow_stabilise: bool = True  # ATN rows with flow: median-subtracted (False: the paper's raw)
+    # A run whose weights every ATN row starts from (`atn-data pretrain`'s SegNet and backbone,
+    # as the paper pretrains SegNet before fine-tuning); None: from scratch.
+    init_from: str | None = None
+    freeze_segnet: bool = False  # ATN rows with SegNet keep init_from's SegNet as loaded
+
+    def __post_init__(self) -> None:
+        unknown = set(self.rows) - set(ROW_KEYS)
+        if unknown:
+            raise ValueError(f"unknown rows {sorted(unknown)}; choose from {', '.join(ROW_KEYS)}")
+        if self.freeze_segnet and not self.init_from:
+            raise ValueError("--freeze-segnet needs --init-from (a SegNet to keep)")
+
+
+@dataclass(frozen=True)
+class AblatePreset:
+    """Named settings of `ablate --preset`: rows, training budget, closed loop, seeds."""
+
+    rows: tuple[str, ...]
+    epochs: int
+    samples_per_epoch: int | None
+    closed_loop_km: float
+    seeds: tuple[int, ...]
+
+
+# `sample --preset benchmark`'s data: NVIDIA and the full ATN over three seeds, 5 km of closed
+# loop per track and seed (one failure is 2 per 10 km, 0.67 in the mean over the seeds).
+PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2))}
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

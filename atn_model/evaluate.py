@@ -29,12 +29,12 @@ from atn_data.shard_set import ShardSet, segment_bounds, segment_starts
 from atn_data.windows import WindowDataset
 from atn_model import metrics, preprocess, reproducibility
 from atn_model.checkpoint import load_run_model, write_json
-from atn_model.config import ModelConfig
+from atn_model.config import SIM_TRACKS as SIM_TRACKS  # re-exported (the CLI reads config)
+from atn_model.config import EvalConfig, ModelConfig
 from atn_model.policy import Stepper
 from atn_model.train import batch_loader
 from schemas.constants import KINEMATICS_INPUTS
 
-SIM_TRACKS = ("desert", "suburb", "mountain")
 # What `reliance` knocks out one at a time: the CNN's stacked inputs, each kinematics value and
 # the previous steering.
 CNN_INPUTS = frozenset({"image", "segmentation", "flow"})
@@ -49,23 +49,6 @@ def control_hz_of(run_config: dict[str, Any]) -> float:
     so `evaluate` and `simulate` drive it alike and it sees the motion between frames it
     learnt from."""
     return float(RunRecord(run_config).frame_rate_hz or DEFAULT_CONTROL_HZ)
-
-
-@dataclass
-class EvalConfig:
-    split: str = "test"
-    batch_size: int = 64
-    workers: int = 0
-    failure_run: int = metrics.FAILURE_RUN
-    failure_deviation_deg: float = metrics.FAILURE_DEVIATION_DEG
-    closed_loop: bool = True
-    closed_loop_km: float = 1.0
-    tracks: tuple[str, ...] = SIM_TRACKS
-    seed: int = 0
-    log_predictions: bool = True
-    device: str = "auto"  # as train: CUDA when present, else CPU
-    reliance: bool = False  # score again with each input knocked out (one pass per input)
-    segmentation_frames: int = 120  # labelled frames per track for the segmentation scores
 
 
 @dataclass

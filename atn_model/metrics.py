@@ -17,10 +17,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from schemas.measures import failures_per_10km
-
-FAILURE_RUN = 10
-FAILURE_DEVIATION_DEG = 5.0
+from schemas.measures import FAILURE_DEVIATION_DEG, FAILURE_RUN, failures_per_10km
 
 
 def rmse(pred: np.ndarray, human: np.ndarray) -> float:

@@ -56,7 +56,7 @@ from atn_model import checkpoint as ckpt
 from atn_model import preprocess, reproducibility
 from atn_model.atn import ATN
 from atn_model.backbones import count_params
-from atn_model.config import ModelConfig, to_dict
+from atn_model.config import ModelConfig, PretrainConfig, to_dict
 from atn_model.devices import resolve_device
 from atn_sim import segmentation_set as segset
 
@@ -64,49 +64,6 @@ SET_NAME = "segmentation-set.zip"
 # Sample seeds whose test drives (and closed-loop roads) a set is checked against.
 CHECKED_SAMPLE_SEEDS = tuple(range(10))
 KINDS = ("desert", "suburb", "mountain", "highway")
-
-
-@dataclass
-class PretrainConfig:
-    """How to pretrain (the set's size matters only when it is rendered here)."""
-
-    epochs: int = 6
-    batch_size: int = 32
-    lr: float = 1e-3
-    betas: tuple[float, float] = (0.9, 0.999)
-    backbone: bool = True  # also the backbone, with the region head
-    region_weight: float = 0.5
-    region_rows: int = 3
-    seg_dropout: float = 0.5
-    augment: bool = True  # flip and HSV brightness, as train's TrainAugment
-    brightness_range: tuple[float, float] = (0.25, 1.25)
-    frames: int = segset.DEFAULT_FRAMES
-    heldout_per_kind: int = segset.DEFAULT_HELDOUT_PER_KIND
-    set_seed: int = 0
-    workers: int = 2  # render processes
-    # Batches decoded (JPEG, DIS flow, augmentation) in this many processes beside training.
-    loader_workers: int = 1
-    # torch's threads while pretraining (0: leave torch's choice). One: on a shared 2-core
-    # machine two OpenMP threads spin-wait against each other and every other process; at load
-    # 12 a step took 5x the CPU time and 6x the wall time of one thread. The loader process
-    # keeps the second core busy.
-    threads: int = 1
-    seed: int = 0
-    device: str = "auto"
-
-    def __post_init__(self) -> None:
-        self.betas = tuple(self.betas)
-        self.brightness_range = tuple(self.brightness_range)
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch size must be >= 1")
-        if self.region_rows < 1:
-            raise ValueError("region rows must be >= 1")
-        if not 0.0 <= self.seg_dropout <= 1.0:
-            raise ValueError("seg-dropout must be in [0, 1]")
-        if self.loader_workers < 0 or self.threads < 0:
-            raise ValueError("loader workers and threads must be >= 0")
-        if self.frames < 1 or self.heldout_per_kind < 1:
-            raise ValueError("frames and held-out frames per kind must be >= 1")
 
 
 class RegionHead(nn.Module):

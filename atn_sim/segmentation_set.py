@@ -45,6 +45,7 @@ from atn_sim.palette import LIGHTING
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UNITY_JPEG_QUALITY
 from atn_sim.simulation import Simulation
 from atn_sim.track import KINDS, SPECS, stream_seed
+from schemas.constants import SEGMENTATION_SET_FRAMES, SEGMENTATION_SET_HELDOUT_PER_KIND
 
 FORMAT = "atn-data-segset/1"
 INDEX = "index.json"
@@ -64,8 +65,6 @@ CAMERA_SHARE = {"center": 0.55, "left": 0.15, "right": 0.15, "comma": 0.15}
 NATIVE_LIGHT_P = 0.5  # otherwise any of the renderer's lightings, night included
 JAM_P = 0.25  # highway clips in a traffic jam
 FRAMES_PER_CLIP = 24
-DEFAULT_FRAMES = 2400
-DEFAULT_HELDOUT_PER_KIND = 48
 LATERAL_SD_M, LATERAL_MAX_M = 0.45, 1.3
 HEADING_SD_DEG, HEADING_MAX_DEG = 3.0, 8.0
 ROAD_M = 3200.0  # generated road length (the highway's minimum is longer)
@@ -136,8 +135,8 @@ def _shots(rng: np.random.Generator, kind: str, n: int, jam: bool) -> tuple[Shot
 
 
 def plan_segmentation_set(
-    frames: int = DEFAULT_FRAMES,
-    heldout_per_kind: int = DEFAULT_HELDOUT_PER_KIND,
+    frames: int = SEGMENTATION_SET_FRAMES,
+    heldout_per_kind: int = SEGMENTATION_SET_HELDOUT_PER_KIND,
     seed: int = 0,
     frames_per_clip: int = FRAMES_PER_CLIP,
 ) -> SegSetPlan:

@@ -40,6 +40,22 @@ BUILTIN_SIM_SIDE_OFFSET_M = 0.8
 (docs/interfaces.md, "Simulator stepping API"): the simulator renders from it, and the window
 reader shifts a side view's curb distance by it for recordings with that simulator's sidecar."""
 
+# -- the drive server -----------------------------------------------------------------------
+
+DRIVE_SPEED_MPH = 9.0
+"""The speed the drive server holds by default (`atn_sim.udacity.server.DriveConfig`,
+`atn-data drive --speed`), in mph as the Udacity simulator's telemetry gives it."""
+
+# -- the segmentation set --------------------------------------------------------------------
+
+SEGMENTATION_SET_FRAMES = 2400
+"""Training samples of a segmentation set rendered by default (`atn_sim.segmentation_set`,
+`atn_model.config.PretrainConfig.frames`, `atn-data pretrain --frames`)."""
+
+SEGMENTATION_SET_HELDOUT_PER_KIND = 48
+"""Held-out samples per kind of road of a segmentation set rendered by default
+(`PretrainConfig.heldout_per_kind`, `atn-data pretrain --heldout`)."""
+
 # -- the window reader's samples -------------------------------------------------------------
 
 KINEMATICS_INPUTS = ("accel_mps2", "speed_mps", "heading_deg", "curb_distance_m")

@@ -1,12 +1,20 @@
 """The paper's failures per 10 km, computed here once for the figures the project reports:
 closed loop on the built-in simulator (`atn_sim.closed_loop`) and on recorded data
-(`atn_model.metrics`).
+(`atn_model.metrics`), with the rule that makes a failure on recorded data.
 
 Ground floor like `schemas.constants`: it imports nothing, so a model's metrics need not load
 the simulator to share it.
 """
 
 from __future__ import annotations
+
+FAILURE_RUN = 10
+"""Consecutive predictions off the human by more than `FAILURE_DEVIATION_DEG` that make one
+failure on recorded data (the paper's rule for Comma.ai: "1 second's worth"); a longer run counts
+one per full `FAILURE_RUN`."""
+
+FAILURE_DEVIATION_DEG = 5.0
+"""How far (degrees) a prediction must be from the human's angle to count towards a failure."""
 
 
 def failures_per_10km(

@@ -37,6 +37,7 @@ from atn_sim.udacity.protocol import (
     parse_telemetry,
     steer_payload,
 )
+from schemas.constants import DRIVE_SPEED_MPH
 
 log = logging.getLogger("atn_sim.udacity")
 
@@ -72,7 +73,7 @@ class FrameSink(Protocol):
 
 @dataclass
 class DriveConfig:
-    speed_mph: float = 9.0
+    speed_mph: float = DRIVE_SPEED_MPH
     kp: float = 0.1
     ki: float = 0.002
     max_image_bytes: int = DEFAULT_MAX_IMAGE_BYTES

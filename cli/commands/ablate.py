@@ -7,21 +7,21 @@ from typing import Annotated
 
 import typer
 
-from atn_model.config import TrainConfig
+from atn_model.config import PRESETS, ROW_KEYS, AblateConfig, AblatePreset, TrainConfig
 from cli.common import bars, console
 
-# The rows' keys as atn_model.ablate.ROW_KEYS names them, written out so that `--help` need not
-# import torch (tests/cli/test_startup.py checks that the two agree).
-ROW_KEYS_HELP = "nvidia, no-seg, no-lstm, no-flow, no-kinematics, base, vgg, resnet"
-# Defaults without a preset (atn_model.ablate.PRESETS holds the presets' own). Epochs: fewer
-# than train's (TrainConfig.epochs), as ablate trains every row. The distance is AblateConfig's,
-# as --out's and --freeze-segnet's are, written out so that `--help` need not import torch
-# (tests/cli/test_option_defaults.py checks that they agree); the others read TrainConfig.
-DEFAULT_EPOCHS, DEFAULT_CLOSED_LOOP_KM = 3, 1.0
-# PRESETS["benchmark"] in words (tests/atn_model/test_seed_table.py checks that they agree).
-BENCHMARK_HELP = (
-    "rows nvidia,base, 4 epochs of 2000 windows, 5 km closed loop per track, seeds 0,1,2"
-)
+# Epochs without a preset (PRESETS holds the presets' own): fewer than train's
+# (TrainConfig.epochs), as ablate trains every row.
+DEFAULT_EPOCHS = 3
+
+
+def _preset_words(pre: AblatePreset) -> str:
+    """A preset's settings in words, for --help."""
+    return (
+        f"rows {','.join(pre.rows)}, {pre.epochs} epochs of {pre.samples_per_epoch or 'all'} "
+        f"windows, {pre.closed_loop_km:g} km closed loop per track, seeds "
+        f"{','.join(str(s) for s in pre.seeds)}"
+    )
 
 
 def _log(line: str) -> None:
@@ -48,6 +48,9 @@ def _seeds(value: str) -> tuple[int, ...]:
     return seeds
 
 
+# Each option's default is AblateConfig's or TrainConfig's own (atn_model.config: `--help` imports
+# no torch); --epochs and --closed-loop-km are None, so that a --preset's values apply where they
+# are not given.
 def ablate_cmd(
     shards: Annotated[
         list[Path] | None,
@@ -58,15 +61,15 @@ def ablate_cmd(
     ] = None,
     sim: Annotated[Path | None, typer.Option("--sim", help="Simulator (Udacity) shards.")] = None,
     comma: Annotated[Path | None, typer.Option("--comma", help="Comma.ai shards.")] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for runs and the table.")] = Path(
-        "ablation"
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Folder for runs and the table.")
+    ] = AblateConfig.out,
     preset: Annotated[
         str | None,
         typer.Option(
             "--preset",
-            help=f"benchmark: {BENCHMARK_HELP} (for `sample --preset benchmark` data). "
-            "Options given explicitly win.",
+            help=f"benchmark: {_preset_words(PRESETS['benchmark'])} (for `sample --preset "
+            "benchmark` data). Options given explicitly win.",
         ),
     ] = None,
     epochs: Annotated[
@@ -83,7 +86,7 @@ def ablate_cmd(
         str | None,
         typer.Option(
             "--rows",
-            help=f"all, or a comma-separated subset of: {ROW_KEYS_HELP}.  [default: all]",
+            help=f"all, or a comma-separated subset of: {', '.join(ROW_KEYS)}.  [default: all]",
         ),
     ] = None,
     pretrained_vgg: Annotated[
@@ -99,7 +102,7 @@ def ablate_cmd(
         float | None,
         typer.Option(
             "--closed-loop-km",
-            help=f"Simulator distance per track (km).  [default: {DEFAULT_CLOSED_LOOP_KM:g}]",
+            help=f"Simulator distance per track (km).  [default: {AblateConfig.closed_loop_km:g}]",
         ),
     ] = None,
     side_cameras: Annotated[
@@ -125,7 +128,7 @@ def ablate_cmd(
             help="Run whose weights every ATN row starts from: `atn-data pretrain`'s SegNet "
             "and backbone (as train --init-from). NVIDIA starts from scratch.",
         ),
-    ] = None,
+    ] = AblateConfig.init_from,
     freeze_segnet: Annotated[
         bool,
         typer.Option(
@@ -133,7 +136,7 @@ def ablate_cmd(
             help="ATN rows with segmentation keep --init-from's SegNet as loaded (as train "
             "--freeze-segnet).",
         ),
-    ] = False,
+    ] = AblateConfig.freeze_segnet,
     workers: Annotated[
         int, typer.Option("--workers", help="DataLoader worker processes.")
     ] = TrainConfig.workers,
@@ -161,7 +164,7 @@ def ablate_cmd(
     Example: atn-data pretrain --out pre && atn-data ablate --sim shards --init-from pre
     """
     from atn_model import seed_table
-    from atn_model.ablate import PRESETS, ROW_KEYS, AblateConfig, ablate_seeds, column_of, markdown
+    from atn_model.ablate import ablate_seeds, column_of, markdown
 
     if preset is not None and preset not in PRESETS:
         raise typer.BadParameter(f"one of {', '.join(PRESETS)}", param_hint="--preset")
@@ -171,7 +174,7 @@ def ablate_cmd(
     if samples_per_epoch is None and pre:
         samples_per_epoch = pre.samples_per_epoch
     if closed_loop_km is None:
-        closed_loop_km = pre.closed_loop_km if pre else DEFAULT_CLOSED_LOOP_KM
+        closed_loop_km = pre.closed_loop_km if pre else AblateConfig.closed_loop_km
     row_keys = _rows(rows, ROW_KEYS) if rows else (pre.rows if pre else ROW_KEYS)
     seed_list = _seeds(seeds) if seeds else (pre.seeds if pre else (seed,))
 

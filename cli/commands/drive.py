@@ -14,6 +14,7 @@ from rich.logging import RichHandler
 
 from atn_data.errors import BadInputError
 from cli.common import err_console, error_line
+from schemas.constants import DRIVE_SPEED_MPH
 
 EXIT_CANNOT_LISTEN = 1
 EXIT_BAD_INPUT = 2
@@ -72,8 +73,8 @@ def _stop_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-# --speed is DriveConfig's speed_mph, written out so that `--help` need not import the server
-# (OpenCV); tests/cli/test_option_defaults.py checks that they agree.
+# --speed is DriveConfig's speed_mph, read from schemas.constants as the server's is, so that
+# `--help` need not import the server (OpenCV).
 def drive(
     run: Annotated[
         Path, typer.Argument(help="Training run folder (config.json, model.safetensors).")
@@ -84,7 +85,7 @@ def drive(
     port: Annotated[int, typer.Option(help="Port the simulator connects to.")] = 4567,
     speed: Annotated[
         float, typer.Option("--speed", help="Set speed in mph, held by a PI controller.")
-    ] = 9.0,
+    ] = DRIVE_SPEED_MPH,
     record: Annotated[
         Path | None,
         typer.Option("--record", help="Write each drive as an MCAP recording into this folder."),

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
+from atn_model.config import SIM_TRACKS, EvalConfig
 from cli.common import NAME, NUMBER, bars, console, table
 
 
@@ -17,8 +18,6 @@ def _fmt(v: Any, digits: int = 2) -> str:
 
 def show(report: dict[str, Any]) -> None:
     """The report as a table: overall and per clip, then the closed loop per track."""
-    from atn_model.evaluate import SIM_TRACKS
-
     title = f"{report['model']} on {report['split']} (RMSE, MCE: {report['steering_frame']} deg)"
     numbers = ("frames", "RMSE", "bias", "MCE", "failures", "km", "per 10 km")
     shown = table(("clip", NAME), *((c, NUMBER) for c in numbers), title=title)
@@ -80,12 +79,11 @@ def _show_reliance(report: dict[str, Any]) -> None:
     console.print(table)
 
 
-# The defaults are EvalConfig's, written out so that `--help` need not import torch
-# (atn_model.evaluate); tests/cli/test_option_defaults.py checks that they agree.
+# Each option's default is EvalConfig's own (atn_model.config: `--help` imports no torch).
 def evaluate_cmd(
     run: Annotated[Path, typer.Argument(help="Run folder (atn-data train --out).")],
     shards: Annotated[Path, typer.Argument(help="Curated shards folder.")],
-    split: Annotated[str, typer.Option("--split", help="train | test.")] = "test",
+    split: Annotated[str, typer.Option("--split", help="train | test.")] = EvalConfig.split,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -102,29 +100,32 @@ def evaluate_cmd(
             help="Also drive the simulator's desert, suburb and mountain tracks (models trained "
             "on road_wheel simulator data).",
         ),
-    ] = True,
+    ] = EvalConfig.closed_loop,
     closed_loop_km: Annotated[
         float, typer.Option("--closed-loop-km", help="Distance per track (km).")
-    ] = 1.0,
+    ] = EvalConfig.closed_loop_km,
     log_predictions: Annotated[
         bool,
         typer.Option(
             "--log-predictions/--no-log-predictions",
             help="Write /model/steering sidecars to RUN/predictions/SPLIT/CLIP.mcap.",
         ),
-    ] = True,
+    ] = EvalConfig.log_predictions,
     failure_frames: Annotated[
         int,
         typer.Option(
             "--failure-frames",
-            help="Consecutive predictions > 5 deg off the human that make one failure (the "
+            help=f"Consecutive predictions > {EvalConfig.failure_deviation_deg:g} deg off the "
+            "human that make one failure (the "
             "paper: 10, '1 second's worth').",
         ),
-    ] = 10,
-    workers: Annotated[int, typer.Option("--workers", help="DataLoader worker processes.")] = 0,
+    ] = EvalConfig.failure_run,
+    workers: Annotated[
+        int, typer.Option("--workers", help="DataLoader worker processes.")
+    ] = EvalConfig.workers,
     device: Annotated[
         str, typer.Option("--device", help="auto (CUDA when present, as train) | cpu | cuda.")
-    ] = "auto",
+    ] = EvalConfig.device,
     overwrite: Annotated[
         bool,
         typer.Option(
@@ -133,7 +134,9 @@ def evaluate_cmd(
             "(without it: exit 2, the report kept).",
         ),
     ] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the closed-loop drives.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the closed-loop drives.")
+    ] = EvalConfig.seed,
     reliance: Annotated[
         bool,
         typer.Option(
@@ -142,7 +145,7 @@ def evaluate_cmd(
             "(image, segmentation, flow: replaced; each kinematics value: shuffled across "
             "frames; previous steering: hidden) and report the RMSE each costs.",
         ),
-    ] = False,
+    ] = EvalConfig.reliance,
     as_json: Annotated[bool, typer.Option("--json", help="Print the JSON report.")] = False,
 ) -> None:
     """Score a trained run: RMSE, MCE and failures per 10 km as the paper defines them.
@@ -157,7 +160,7 @@ def evaluate_cmd(
     """
     import json
 
-    from atn_model.evaluate import EvalConfig, evaluate, report_name  # torch: only here
+    from atn_model.evaluate import evaluate, report_name  # torch: only here
 
     ecfg = EvalConfig(
         split=split,

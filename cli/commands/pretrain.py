@@ -9,15 +9,9 @@ from typing import Annotated
 import typer
 
 from atn_data.errors import BadInputError
-from atn_model.config import ModelConfig
+from atn_model.config import ModelConfig, PretrainConfig
 from cli.common import NAME, NUMBER, bars, console, table
 
-# atn_sim.segmentation_set.DEFAULT_FRAMES / DEFAULT_HELDOUT_PER_KIND, written out so that
-# `--help` need not import the simulator; tests/cli/test_pretrain.py checks that they agree.
-# So are the other defaults of PretrainConfig's fields (atn_model.pretrain imports torch):
-# tests/cli/test_option_defaults.py checks them. --backbone and --flow-stabilise read ModelConfig.
-DEFAULT_FRAMES = 2400
-DEFAULT_HELDOUT_PER_KIND = 48
 # Classes of schemas/segmentation_classes.json in the per-class table, short enough for 80
 # columns.
 SHORT = {"lane_marking": "lane", "traffic_light": "light", "pedestrian": "person"}
@@ -27,6 +21,8 @@ def _log(line: str) -> None:
     console.print(line, highlight=False, markup=False, soft_wrap=True)
 
 
+# Each option's default is PretrainConfig's own (atn_model.config: `--help` imports no torch or
+# simulator); --backbone and --flow-stabilise read ModelConfig, --no-flow is off (flow on).
 def pretrain_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Run folder to write.")],
     set_path: Annotated[
@@ -39,15 +35,21 @@ def pretrain_cmd(
     ] = None,
     frames: Annotated[
         int, typer.Option("--frames", help="Training samples of a set rendered here.")
-    ] = DEFAULT_FRAMES,
+    ] = PretrainConfig.frames,
     heldout: Annotated[
         int,
         typer.Option("--heldout", help="Held-out samples per kind of road of a set rendered here."),
-    ] = DEFAULT_HELDOUT_PER_KIND,
-    set_seed: Annotated[int, typer.Option("--set-seed", help="Seed of a set rendered here.")] = 0,
-    epochs: Annotated[int, typer.Option("--epochs", "-e", help="Passes over the set.")] = 6,
-    batch_size: Annotated[int, typer.Option("--batch-size", help="Samples per batch.")] = 32,
-    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    ] = PretrainConfig.heldout_per_kind,
+    set_seed: Annotated[
+        int, typer.Option("--set-seed", help="Seed of a set rendered here.")
+    ] = PretrainConfig.set_seed,
+    epochs: Annotated[
+        int, typer.Option("--epochs", "-e", help="Passes over the set.")
+    ] = PretrainConfig.epochs,
+    batch_size: Annotated[
+        int, typer.Option("--batch-size", help="Samples per batch.")
+    ] = PretrainConfig.batch_size,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = PretrainConfig.lr,
     backbone: Annotated[
         str, typer.Option("--backbone", help="ATN's CNN the weights are for: base | vgg | resnet.")
     ] = ModelConfig.backbone,
@@ -64,10 +66,10 @@ def pretrain_cmd(
             "--backbone-too/--no-backbone",
             help="Also pretrain the backbone (per-region class mix head) on the same labels.",
         ),
-    ] = True,
+    ] = PretrainConfig.backbone,
     region_weight: Annotated[
         float, typer.Option("--region-weight", help="Weight of the backbone's region loss.")
-    ] = 0.5,
+    ] = PretrainConfig.region_weight,
     seg_dropout: Annotated[
         float,
         typer.Option(
@@ -75,10 +77,10 @@ def pretrain_cmd(
             help="Share of batches whose SegNet channels the backbone sees as equal "
             "probabilities, so it learns the scene from the image too.",
         ),
-    ] = 0.5,
+    ] = PretrainConfig.seg_dropout,
     augment: Annotated[
         bool, typer.Option("--augment/--no-augment", help="Flip and brightness, as train.")
-    ] = True,
+    ] = PretrainConfig.augment,
     eval_shards: Annotated[
         Path | None,
         typer.Option(
@@ -86,7 +88,9 @@ def pretrain_cmd(
             help="Also score SegNet per track on curated shards' labelled frames (as evaluate).",
         ),
     ] = None,
-    workers: Annotated[int, typer.Option("--workers", help="Render processes.")] = 2,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Render processes.")
+    ] = PretrainConfig.workers,
     threads: Annotated[
         int,
         typer.Option(
@@ -95,12 +99,16 @@ def pretrain_cmd(
             "keeps the second core busy, and two threads on a shared 2-core machine spin "
             "against each other.",
         ),
-    ] = 1,
-    device: Annotated[str, typer.Option("--device", help="auto | cpu | cuda.")] = "auto",
+    ] = PretrainConfig.threads,
+    device: Annotated[
+        str, typer.Option("--device", help="auto | cpu | cuda.")
+    ] = PretrainConfig.device,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a run already in --out.")
     ] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of initialisation and order.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of initialisation and order.")
+    ] = PretrainConfig.seed,
 ) -> None:
     """Pretrain the ATN's SegNet and backbone on a segmentation set the built-in simulator
     renders (every kind of road, other seeds than any test drive, all lightings, all four
@@ -116,7 +124,7 @@ def pretrain_cmd(
 
     Then: atn-data train shards --init-from pre --out run
     """
-    from atn_model.pretrain import PretrainConfig, pretrain  # torch: only when training
+    from atn_model.pretrain import pretrain  # torch: only when training
 
     if set_path is not None and set_path.exists() and not set_path.is_file():
         raise BadInputError(set_path, "is not a file: --set takes a segmentation set (zip)")

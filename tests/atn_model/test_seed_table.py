@@ -7,7 +7,6 @@ import json
 import pytest
 
 from atn_model import seed_table
-from atn_model.ablate import PRESETS
 
 
 def _row(key, rmse_test, fails, comma_rmse=None):
@@ -93,14 +92,3 @@ def test_cli_ablate_over_two_seeds(train_data, tmp_path, run_cli):
     assert "seed" not in table["settings"]["training"]  # one line for all: the seeds are above
     assert run_cli("ablate", "--sim", train_data["sim"], "--seeds", "1,1").code == 2
     assert run_cli("ablate", "--sim", train_data["sim"], "--preset", "huge").code == 2
-
-
-def test_the_benchmark_preset_is_what_its_help_says():
-    from cli.commands import ablate
-
-    pre = PRESETS["benchmark"]
-    assert ablate.BENCHMARK_HELP == (
-        f"rows {','.join(pre.rows)}, {pre.epochs} epochs of {pre.samples_per_epoch} windows, "
-        f"{pre.closed_loop_km:g} km closed loop per track, seeds "
-        f"{','.join(str(s) for s in pre.seeds)}"
-    )

@@ -1,6 +1,8 @@
-"""Every option that sets a config field defaults to that field's default: read from the
-dataclass where it imports without torch, the simulator or OpenCV (ModelConfig, TrainConfig,
-CurateConfig), written out for `--help` otherwise, and checked here."""
+"""Every option that sets a config field defaults to that field's default. The CLI reads it from
+the dataclass, kept where `--help` imports it without torch, the simulator or OpenCV
+(atn_model.config, CurateConfig, ViewOptions), or from the ground-floor constant the dataclass
+reads (drive's --speed, schemas.constants); this guards that each option names the right field.
+Only import's are still written out (ImportOptions' module imports OpenCV)."""
 
 from __future__ import annotations
 
@@ -10,13 +12,9 @@ import typer
 from atn_data.curate.config import CurateConfig
 from atn_data.importers.common import ImportOptions
 from atn_data.view.context import ViewOptions
-from atn_model.ablate import AblateConfig
-from atn_model.config import ModelConfig, TrainConfig
-from atn_model.evaluate import EvalConfig
-from atn_model.pretrain import PretrainConfig
+from atn_model.config import AblateConfig, EvalConfig, ModelConfig, PretrainConfig, TrainConfig
 from atn_sim.udacity.server import DriveConfig
 from cli.app import app
-from cli.commands import ablate
 
 COMMANDS = typer.main.get_command(app).commands
 
@@ -168,7 +166,3 @@ def test_option_defaults_to_its_config_field(command, config, param, field):
 @pytest.mark.parametrize(("command", "config", "param", "field"), _pairs(NEGATED))
 def test_switch_off_leaves_its_config_field_on(command, config, param, field):
     assert _default(command, param) is False and getattr(config, field) is True
-
-
-def test_ablate_distance_without_a_preset_is_ablate_configs():
-    assert ablate.DEFAULT_CLOSED_LOOP_KM == AblateConfig().closed_loop_km

@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import pytest
 
-from atn_sim import segmentation_set as segset
-from cli.commands import pretrain as pretrain_cmd
-
 SMALL = ("--frames", "4", "--heldout", "1", "--epochs", "1", "--batch-size", "4")
 
 
@@ -17,11 +14,6 @@ def _one_error(r, *words: str) -> None:
     assert len(errors) == 1, r.err
     for w in words:
         assert w in errors[0], r.err
-
-
-def test_defaults_written_out_for_help_match_the_simulator():
-    assert pretrain_cmd.DEFAULT_FRAMES == segset.DEFAULT_FRAMES
-    assert pretrain_cmd.DEFAULT_HELDOUT_PER_KIND == segset.DEFAULT_HELDOUT_PER_KIND
 
 
 def test_bad_inputs_are_one_line_exit_2(tmp_path, run_cli):

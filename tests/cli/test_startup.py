@@ -51,11 +51,9 @@ def test_data_commands_load_no_model_viewer_or_server(tmp_path):
 
 def test_values_written_out_for_help_match_their_source():
     """cli/ spells out a few defaults so that --help need not import torch or the simulator."""
-    from atn_model.ablate import ROW_KEYS
     from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG
     from atn_sim.sample import PRESETS
-    from cli.commands import ablate, sample, train
+    from cli.commands import sample, train
 
-    assert ablate.ROW_KEYS_HELP == ", ".join(ROW_KEYS)
     assert train.DEFAULT_SIDE_CAMERAS_DEG == DEFAULT_SIDE_CAMERAS_DEG
     assert sample.PRESET_MINUTES == {k: p.minutes for k, p in PRESETS.items()}
