@@ -122,6 +122,11 @@ class ModelConfig:
         return name + "".join(f"-no-{o}" for o in off)
 
 
+# Side-camera correction used when training asks for the default: road-wheel degrees for a
+# camera 0.8 m beside the centre one (docs/interfaces.md, "Training run", says why this value).
+DEFAULT_SIDE_CAMERAS_DEG = 2.0
+
+
 @dataclass
 class TrainConfig:
     """How to train: the paper's optimiser and schedule, our batch and epoch sizes."""

@@ -32,18 +32,20 @@ from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
 from atn_model import cpu_memory, preprocess, reproducibility
 from atn_model.backbones import count_params
-from atn_model.config import ModelConfig, TrainConfig, from_dict, model_config_of_run, to_dict
+from atn_model.config import (
+    DEFAULT_SIDE_CAMERAS_DEG,
+    ModelConfig,
+    TrainConfig,
+    from_dict,
+    model_config_of_run,
+    to_dict,
+)
 from atn_model.devices import Dist, all_sum, init_distributed, resolve_device
 from atn_model.models import build_model
 from atn_model.normalisation import Normalisation, fit_normalisation, normalisation_of_run
 from atn_model.rerun_log import TrainLog
 
 # -- data -------------------------------------------------------------------------------------
-
-
-# Side-camera correction used when training asks for the default: road-wheel degrees for a
-# camera 0.8 m beside the centre one (docs/interfaces.md, "Training run", says why this value).
-DEFAULT_SIDE_CAMERAS_DEG = 2.0
 
 
 @dataclass(frozen=True)

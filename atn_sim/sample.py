@@ -26,6 +26,7 @@ from atn_sim.driver import STYLES
 from atn_sim.record_comma import CommaClip, write_comma
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UdacityClip, write_udacity
 from atn_sim.track import make_track, stream_seed
+from schemas.constants import SAMPLE_PRESET_MINUTES
 
 # Shares of the driving minutes: desert training drives, each test track, the Comma clips.
 SHARE_DESERT, SHARE_TEST, SHARE_COMMA = 0.65, 0.0625, 0.225
@@ -45,10 +46,10 @@ class SamplePreset:
 PRESETS = {
     # "six people, each driving the desert track twice"; four Comma clips, so that a clip-wise
     # split keeps a day clip on each side.
-    "demo": SamplePreset("demo", 12.0, 2, 4),
+    "demo": SamplePreset("demo", SAMPLE_PRESET_MINUTES["demo"], 2, 4),
     # Three times the driving: 24 desert laps (recoveries in each), test drives of about
     # 2 minutes a track, six day Comma clips of about a minute besides the jam and night ones.
-    "benchmark": SamplePreset("benchmark", 36.0, 4, 8),
+    "benchmark": SamplePreset("benchmark", SAMPLE_PRESET_MINUTES["benchmark"], 4, 8),
 }
 DEFAULT_PRESET = "demo"
 DEFAULT_MINUTES = PRESETS[DEFAULT_PRESET].minutes

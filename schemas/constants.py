@@ -33,6 +33,12 @@ LINCOLN_MKZ_STEER_RATIO = 14.8
 """Steering-wheel degrees per road-wheel degree of the Lincoln MKZ of Udacity's ROS bags
 (dbw_mkz_twist_controller's default `steering_ratio`)."""
 
+# -- the built-in sample ----------------------------------------------------------------------
+
+SAMPLE_PRESET_MINUTES = {"demo": 12.0, "benchmark": 36.0}
+"""Minutes of driving in each preset of `atn-data sample` (atn_sim.sample.PRESETS holds the
+rest of each preset); here so that `sample --help` need not load the simulator."""
+
 # -- cameras ---------------------------------------------------------------------------------
 
 BUILTIN_SIM_SIDE_OFFSET_M = 0.8

@@ -10,10 +10,11 @@ import typer
 
 from atn_data.errors import BadInputError
 from cli.common import console, progress
+from schemas.constants import SAMPLE_PRESET_MINUTES
 
-# atn_sim.sample.PRESETS' names and minutes, written out so that `--help` need not import the
-# simulator (numpy, OpenCV, h5py); tests/cli/test_startup.py checks that the two agree.
-PRESET_MINUTES = {"demo": 12.0, "benchmark": 36.0}
+# atn_sim.sample.PRESETS' names and minutes, from schemas so that `--help` need not import the
+# simulator (numpy, OpenCV, h5py).
+PRESET_MINUTES = SAMPLE_PRESET_MINUTES
 
 
 def sample(
@@ -22,8 +23,9 @@ def sample(
         str,
         typer.Option(
             "--preset",
-            help="demo (12 minutes of driving: the main command in minutes) or benchmark "
-            "(36 minutes, twice the laps per driver, eight Comma clips: for `ablate --preset "
+            help=f"demo ({PRESET_MINUTES['demo']:g} minutes of driving: the main command in "
+            f"minutes) or benchmark ({PRESET_MINUTES['benchmark']:g} minutes, twice the laps per "
+            "driver, eight Comma clips: for `ablate --preset "
             "benchmark`).",
         ),
     ] = "demo",

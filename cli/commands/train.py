@@ -10,12 +10,8 @@ import typer
 from atn_data.errors import OutputError
 from atn_data.run_folder import RunFolder
 from atn_data.safe_write import prepare_output_folder
-from atn_model.config import ModelConfig, TrainConfig
+from atn_model.config import DEFAULT_SIDE_CAMERAS_DEG, ModelConfig, TrainConfig
 from cli.common import bars, console
-
-# atn_model.train.DEFAULT_SIDE_CAMERAS_DEG, written out so that `--help` need not import torch;
-# tests/cli/test_startup.py checks that the two agree.
-DEFAULT_SIDE_CAMERAS_DEG = 2.0
 
 
 def _log(line: str) -> None:

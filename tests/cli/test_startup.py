@@ -49,11 +49,10 @@ def test_data_commands_load_no_model_viewer_or_server(tmp_path):
     assert loaded & (MODEL | VIEWER | SERVER | {"h5py"}) == set()
 
 
-def test_values_written_out_for_help_match_their_source():
-    """cli/ spells out a few defaults so that --help need not import torch or the simulator."""
-    from atn_model.train import DEFAULT_SIDE_CAMERAS_DEG
+def test_the_sample_presets_help_names_are_the_simulators():
+    """sample --help reads the presets' minutes without the simulator; the simulator's presets
+    are those."""
     from atn_sim.sample import PRESETS
-    from cli.commands import sample, train
+    from cli.commands import sample
 
-    assert train.DEFAULT_SIDE_CAMERAS_DEG == DEFAULT_SIDE_CAMERAS_DEG
     assert sample.PRESET_MINUTES == {k: p.minutes for k, p in PRESETS.items()}
