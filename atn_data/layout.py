@@ -9,11 +9,18 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
@@ -50,6 +57,11 @@ IMAGE_TOPICS = (*CAMERA_TOPICS, LABELS)
 KINEMATICS_FIELDS = ("speed_mps", "accel_mps2", "heading_deg", "curb_distance_m", "yaw_rate_dps")
 PROVENANCE = "atn_data.provenance"
 PROFILE = "atn-data"
+
+# A source file's digest in the provenance: entries made now carry it under this key;
+# recordings made before carry "sha256" (both read: `source_digest`).
+HASH_ALGORITHM = "blake3"
+HASH_KEYS = (HASH_ALGORITHM, "sha256")
 
 # JPEG does not compress further: chunks stay uncompressed so every message sits at a fixed byte
 # offset (see atn_data.offsets) and a frame is fetched with one read.
@@ -89,6 +101,14 @@ class Provenance:
         return cls(**kwargs)
 
 
+def source_digest(entry: dict[str, Any]) -> tuple[str, str] | None:
+    """(algorithm, hex digest) of a provenance `source_files` entry, old (sha256) or new."""
+    for key in HASH_KEYS:
+        if isinstance(entry.get(key), str):
+            return key, entry[key]
+    return None
+
+
 def _clean(value: float | None) -> float | None:
     """JSON has no NaN: missing or non-finite numbers become null."""
     if value is None:
@@ -105,16 +125,155 @@ def _num(value: float | None) -> str:
     return repr(value) if math.isfinite(value) else "null"
 
 
+def _num_texts(values: Sequence[float | None] | np.ndarray | None, n: int) -> list[str]:
+    """`_num` of each of `n` values at once (None: all null)."""
+    if values is None:
+        return ["null"] * n
+    arr = np.asarray(values, dtype=np.float64)  # None -> NaN -> null, as `_num`
+    if arr.shape != (n,):
+        raise ValueError(f"expected {n} values, got shape {arr.shape}")
+    texts = list(map(float.__repr__, arr.tolist()))
+    for i in np.flatnonzero(~np.isfinite(arr)).tolist():
+        texts[i] = "null"
+    return texts
+
+
+def steering_payloads(angles_deg, frame: str) -> list[bytes]:
+    """`RecordingWriter.steering` payloads of many rows at once (the same bytes)."""
+    if frame not in ("steering_wheel", "road_wheel"):
+        raise ValueError(f"unknown steering frame {frame!r}")
+    tail = f',"frame":"{frame}"}}'
+    return [('{"angle_deg":' + a + tail).encode() for a in _num_texts(angles_deg, len(angles_deg))]
+
+
+def kinematics_payloads(
+    n: int,
+    speed_mps=None,
+    accel_mps2=None,
+    heading_deg=None,
+    curb_distance_m=None,
+    yaw_rate_dps=None,
+) -> list[bytes]:
+    """`RecordingWriter.kinematics` payloads of `n` rows at once (the same bytes); each field
+    is a column of n values or None (all null)."""
+    cols = zip(
+        _num_texts(speed_mps, n),
+        _num_texts(accel_mps2, n),
+        _num_texts(heading_deg, n),
+        _num_texts(curb_distance_m, n),
+        _num_texts(yaw_rate_dps, n),
+        strict=True,
+    )
+    return [
+        (
+            f'{{"speed_mps":{s},"accel_mps2":{a},"heading_deg":{h},'
+            f'"curb_distance_m":{c},"yaw_rate_dps":{y}}}'
+        ).encode()
+        for s, a, h, c, y in cols
+    ]
+
+
+def controls_payloads(n: int, throttle=None, brake=None) -> list[bytes]:
+    """`RecordingWriter.controls` payloads of `n` rows at once (the same bytes)."""
+    cols = zip(_num_texts(throttle, n), _num_texts(brake, n), strict=True)
+    return [f'{{"throttle":{g},"brake":{b}}}'.encode() for g, b in cols]
+
+
 def encode_json(obj: dict[str, Any]) -> bytes:
     """Compact, deterministic JSON for one message."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-def encode_image(log_time_ns: int, data: bytes, fmt: str, frame_id: str) -> bytes:
-    """Serialise one `foxglove.CompressedImage`."""
-    msg = CompressedImage(data=data, format=fmt, frame_id=frame_id)
-    msg.timestamp.FromNanoseconds(int(log_time_ns))
-    return msg.SerializeToString()
+def _varint(value: int) -> bytes:
+    """Protobuf's base-128 varint of an int64/uint64 (negatives as their 64-bit pattern)."""
+    value &= 0xFFFF_FFFF_FFFF_FFFF
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def encode_image(log_time_ns: int, data: bytes | memoryview, fmt: str, frame_id: str) -> bytes:
+    """Serialise one `foxglove.CompressedImage`: the bytes protobuf writes (proto3 fields in
+    number order, defaults left out, the timestamp always present), `data` (any bytes-like)
+    copied once."""
+    seconds, nanos = divmod(int(log_time_ns), 1_000_000_000)  # Timestamp.FromNanoseconds
+    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
+        b"\x10" + _varint(nanos) if nanos else b""
+    )
+    parts = [b"\x0a", _varint(len(stamp)), stamp]
+    size = memoryview(data).nbytes
+    if size:
+        parts += [b"\x12", _varint(size), data]
+    for tag, text in ((b"\x1a", fmt), (b"\x22", frame_id)):
+        if text:
+            raw = text.encode()
+            parts += [tag, _varint(len(raw)), raw]
+    return b"".join(parts)
+
+
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_NO_TIME = 2**64  # above any log time: the first message's time replaces it
+# A Message record: opcode, length of what follows, channel, sequence, log and publish time.
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex record written with one pack of its entries (same bytes)."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        flat = chain.from_iterable(self.records)
+        stream.write(np.fromiter(flat, dtype="<u8", count=2 * len(self.records)).tobytes())
+        stream.finish_record()
+
+
+class _ChunkAccess:
+    """The parts of an `mcap.writer.Writer` (1.6) that `add_message` updates, for the batched
+    path of `RecordingWriter.write_many`; `of` is None for a writer laid out otherwise."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.builder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        self.chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        self.stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        self.end_chunk = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+
+    @classmethod
+    def of(cls, writer: Writer) -> _ChunkAccess | None:
+        try:
+            access = cls(writer)
+            cb = access.builder
+            cb.record_writer._buffer.tell  # noqa: B018 - present, or AttributeError
+            cb.message_indices, cb.num_messages, cb.message_start_time, cb.message_end_time  # noqa: B018
+            access.stats.message_count, access.stats.channel_message_counts  # noqa: B018
+        except AttributeError:
+            return None
+        return access
+
+    def open_chunk(self) -> list[int]:
+        """[messages, first time, last time] of the chunk being built, as add_message keeps
+        them (its first time is that of its first message until a smaller one comes)."""
+        cb = self.builder
+        first = cb.message_start_time if cb.num_messages else _NO_TIME
+        return [cb.num_messages, first, cb.message_end_time]
+
+    def close_chunk(self, chunk: list[int]) -> None:
+        """Store `chunk`'s state in the builder and its new messages in the statistics."""
+        cb, stats = self.builder, self.stats
+        added = chunk[0] - cb.num_messages
+        if added == 0:
+            return
+        cb.num_messages, cb.message_start_time, cb.message_end_time = chunk
+        if stats.message_count == 0:
+            stats.message_start_time = chunk[1]
+        else:
+            stats.message_start_time = min(chunk[1], stats.message_start_time)
+        stats.message_end_time = max(chunk[2], stats.message_end_time)
+        stats.message_count += added
 
 
 class RecordingWriter:
@@ -220,6 +379,62 @@ class RecordingWriter:
         self._sequence[topic] += 1
         self.counts[topic] += 1
 
+    def write_many(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
+        """Write already-serialised (topic, integer log time ns, payload) messages in order:
+        the same bytes as `write_raw` of each, for a fraction of its cost (the 100 Hz logs).
+        Each message is one packed header and its payload appended to the open chunk, with the
+        bookkeeping of `mcap.Writer.add_message` (chunk times, message index, statistics) done
+        here a batch at a time; a chunk ends where add_message would end it. With an mcap
+        whose writer is not laid out as 1.6's, messages are written one by one instead."""
+        assert self._writer is not None
+        fast = _ChunkAccess.of(self._writer)
+        if fast is None:
+            for topic, t, payload in messages:
+                self.write_raw(topic, t, payload)
+            return
+        channels = self._channels
+        cb, chunk_size = fast.builder, fast.chunk_size
+        indices = cb.message_indices
+        pack = _MESSAGE_HEADER.pack
+        sent: dict[str, int] = {}  # topic -> messages written in this batch
+        buf = cb.record_writer._buffer
+        pos = buf.tell()
+        chunk = fast.open_chunk()
+        for topic, t, payload in messages:
+            ch = channels.get(topic)
+            if ch is None:  # registered where write_raw would: its records may end a chunk
+                fast.close_chunk(chunk)
+                ch = self._channel_id(topic)
+                buf = cb.record_writer._buffer
+                pos = buf.tell()
+                chunk = fast.open_chunk()
+            k = sent.get(topic, 0)
+            sent[topic] = k + 1
+            n = len(payload)
+            buf.write(pack(_OP_MESSAGE, n + 22, ch, self._sequence[topic] + k, t, t))
+            buf.write(payload)
+            index = indices.get(ch)
+            if index is None:
+                index = indices[ch] = _PackedMessageIndex(channel_id=ch, records=[])
+            index.records.append((t, pos))
+            chunk[0] += 1
+            if t < chunk[1]:
+                chunk[1] = t
+            if t > chunk[2]:
+                chunk[2] = t
+            pos += n + 31
+            if pos > chunk_size:
+                fast.close_chunk(chunk)
+                fast.end_chunk()
+                buf = cb.record_writer._buffer
+                pos = buf.tell()
+                chunk = fast.open_chunk()
+        fast.close_chunk(chunk)
+        for topic, k in sent.items():
+            self._sequence[topic] += k
+            self.counts[topic] += k
+            fast.stats.channel_message_counts[channels[topic]] += k
+
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         assert self._writer is not None
         self._writer.add_metadata(name, data)
@@ -235,9 +450,9 @@ class RecordingWriter:
         frame_id = topic.rsplit("/", 1)[-1]
         self.write_raw(topic, log_time_ns, encode_image(log_time_ns, data, fmt, frame_id))
 
-    # The three methods below run at the Comma log's 100 Hz, 15 messages per camera frame:
-    # they format JSON with templates (same bytes as json.dumps) because json.dumps of a dict
-    # costs more than the MCAP write itself.
+    # The three methods below format JSON with templates (same bytes as json.dumps), which
+    # costs less than json.dumps of a dict; at the Comma log's 100 Hz (15 messages a frame)
+    # `steering_payloads` & co. format a column at a time and `write_many` writes the batch.
 
     def steering(self, log_time_ns: int, angle_deg: float | None, frame: str) -> None:
         if frame not in ("steering_wheel", "road_wheel"):

@@ -8,6 +8,8 @@ one 100 Hz time base; clips lack some keys (null fields, not failures).
 
 from __future__ import annotations
 
+import mmap
+import os
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -36,7 +38,17 @@ from atn_data.importers.common import (
     encode_planes,
     make_provenance,
 )
-from atn_data.layout import CAMERA_FRONT, RecordingWriter
+from atn_data.layout import (
+    CAMERA_FRONT,
+    CONTROLS,
+    KINEMATICS,
+    STEERING,
+    RecordingWriter,
+    controls_payloads,
+    encode_image,
+    kinematics_payloads,
+    steering_payloads,
+)
 from schemas.constants import COMMA_STEER_RATIO
 
 REQUIRED_LOG_KEYS = ("times", "cam1_ptr", "steering_angle")
@@ -52,6 +64,8 @@ LOG_BLOCK_ROWS = 1_000  # 10 s of log at 100 Hz per read: ~200 frames, 30 MB raw
 FRAME_SLICE = 128  # frames per read from X: ~20 MB
 ENCODE_WORKERS = 2
 BLOCKS_AHEAD = 2  # encoded blocks in flight: bounds memory to a few hundred frames
+SLOTS = BLOCKS_AHEAD + 1  # blocks whose frames are in shared memory at once
+SLOT_BYTES = 8 * 1024 * 1024  # a block's frames: ~200 of ~20 KB; any past it come pickled
 MAX_TIME_S = 9.2e9  # times beyond this overflow int64 nanoseconds: bad times
 MAX_FRAME_INDEX = 2.0**53  # cam1_ptr beyond this cannot be an index (and overflows the cast)
 
@@ -150,13 +164,15 @@ def import_comma(
     """Import one Comma clip pair into `out_path` (atomically).
 
     Frames are read and encoded in worker processes, a few log blocks ahead of this process,
-    which writes the 100 Hz log rows and the encoded frames in time order. Writing 15 log
-    messages per frame through the mcap writer costs about as much as encoding the frame, so
-    doing both in one process would halve the speed on two cores.
+    which writes the 100 Hz log rows and the encoded frames in time order. The workers hand
+    the encoded frames back in memory shared with this process (`_Slots`), not through the
+    pool's pipe: pickling and piping ~20 KB a frame cost more than writing its 15 log rows.
     """
     result = ImportResult(job=job, output=out_path)
-    with ProcessPoolExecutor(max_workers=ENCODE_WORKERS) as pool:
+    slots = _Slots()
+    with slots.inherited(), ProcessPoolExecutor(max_workers=ENCODE_WORKERS) as pool:
         pool.submit(int).result()  # start the workers before this process opens files or threads
+        slots.forked()
         with open_h5(job.sources["camera"]) as cam, open_h5(job.sources["log"]) as log:
             clip = _Clip(cam, log, job)
             if clip.short_keys:
@@ -164,7 +180,7 @@ def import_comma(
                 result.skipped[why] = 1
             hashes = BackgroundHash([clip.cam_path, clip.log_path], levels=2)
             with RecordingWriter(out_path) as writer:
-                frame_times = _write_blocks(clip, pool, writer, options, result, progress)
+                frame_times = _write_blocks(clip, pool, slots, writer, options, result, progress)
                 missing = clip.X.shape[0] - len(frame_times)
                 if missing > 0:
                     result.skipped["camera frames no log row points at"] = missing
@@ -176,30 +192,84 @@ def import_comma(
     return result
 
 
-def _write_blocks(clip, pool, writer, options, result, progress) -> list[int]:
-    """Plan each log block, have its frames encoded ahead, write blocks in order."""
-    pending: deque[tuple[_Block, Future]] = deque()
+def _write_blocks(clip, pool, slots, writer, options, result, progress) -> list[int]:
+    """Plan each log block, have its frames encoded ahead, write blocks in order. Block k's
+    frames go to slot k % SLOTS: the block that used it before was written before k is
+    submitted (at most BLOCKS_AHEAD blocks wait)."""
+    pending: deque[tuple[_Block, int, Future]] = deque()
     frame_times: list[int] = []
+    fmt = options.image_format
     seen_max = -1
-    for a in range(0, clip.rows, LOG_BLOCK_ROWS):
+    for k, a in enumerate(range(0, clip.rows, LOG_BLOCK_ROWS)):
         b = min(a + LOG_BLOCK_ROWS, clip.rows)
         block, seen_max = _plan_block(clip, a, b, seen_max, result)
-        job = pool.submit(encode_frames, str(clip.cam_path), block.frame_indices, options)
-        pending.append((block, job))
+        slot = k % SLOTS
+        job = pool.submit(
+            encode_frames, str(clip.cam_path), block.frame_indices, options, slots.ticket(slot)
+        )
+        pending.append((block, slot, job))
         if len(pending) > BLOCKS_AHEAD:
-            _write_block(*_done(pending.popleft()), writer, options.image_format, frame_times)
+            _write_block(*_done(pending.popleft(), slots), writer, fmt, frame_times)
         if progress:
             progress(b - a)
     while pending:
-        _write_block(*_done(pending.popleft()), writer, options.image_format, frame_times)
+        _write_block(*_done(pending.popleft(), slots), writer, fmt, frame_times)
     if not frame_times:
         raise MissingSignalError(clip.log_path, "no log row points at a camera frame")
     return frame_times
 
 
-def _done(item: tuple[_Block, Future]) -> tuple[_Block, list[bytes]]:
-    block, future = item
-    return block, future.result()
+def _done(item: tuple[_Block, int, Future], slots: _Slots) -> tuple[_Block, list]:
+    block, slot, future = item
+    return block, slots.frames(slot, future.result())
+
+
+class _Slots:
+    """Memory shared with the encode workers, SLOTS slots of SLOT_BYTES: a worker writes a
+    block's encoded frames one after another into the block's slot and returns their lengths;
+    a frame that does not fit comes back as bytes. The memory is anonymous and inherited when
+    the pool forks its workers (module global `_inherited`, created before the fork); a
+    ticket names it, so a worker that did not inherit this one (spawned, or forked for
+    another import) returns bytes."""
+
+    def __init__(self) -> None:
+        self.name = os.urandom(8).hex()
+        size = max(SLOTS * SLOT_BYTES, mmap.PAGESIZE)
+        self._memory = mmap.mmap(-1, size)  # MAP_SHARED | MAP_ANONYMOUS: forked, it is shared
+        self._view = memoryview(self._memory)
+
+    @contextmanager
+    def inherited(self) -> Iterator[None]:
+        global _inherited
+        _inherited = (self.name, self._memory)
+        try:
+            yield
+        finally:
+            self.forked()
+
+    def forked(self) -> None:
+        """The workers are forked: this process no longer offers the memory to new ones."""
+        global _inherited
+        if _inherited is not None and _inherited[0] == self.name:
+            _inherited = None
+
+    def ticket(self, slot: int) -> tuple[str, int]:
+        return self.name, slot
+
+    def frames(self, slot: int, sent: list[int | bytes]) -> list[memoryview | bytes]:
+        """A worker's answer as the frames: views into the slot, or the bytes it returned."""
+        pos = slot * SLOT_BYTES
+        out: list[memoryview | bytes] = []
+        for item in sent:
+            if isinstance(item, int):
+                out.append(self._view[pos : pos + item])
+                pos += item
+            else:
+                out.append(item)
+        return out
+
+
+_inherited: tuple[str, mmap.mmap] | None = None
 
 
 @dataclass
@@ -210,7 +280,7 @@ class _Block:
     t_ns: list[int]
     steering: list[float]
     nan_steering: np.ndarray
-    columns: dict[str, list[float | None]]
+    columns: dict[str, np.ndarray | None]  # optional signals, None where the clip lacks one
     frame_at: dict[int, int]  # row offset -> position in frame_indices
     frame_indices: list[int]
 
@@ -240,7 +310,7 @@ def _plan_block(
         t_ns=np.round(np.where(ok_time, times, 0) * 1e9).astype(np.int64).tolist(),
         steering=steer.tolist(),
         nan_steering=nan_steer,
-        columns={k: _column(log, k, b - a) for k in OPTIONAL_LOG_KEYS},
+        columns={k: _column(log, k) for k in OPTIONAL_LOG_KEYS},
         frame_at={row: i for i, row in enumerate(new_rows.tolist())},
         frame_indices=ptr_int[new_rows].tolist(),
     )
@@ -248,58 +318,79 @@ def _plan_block(
 
 
 def _write_block(
-    block: _Block, frames: list[bytes], writer: RecordingWriter, fmt: str, frame_times: list[int]
+    block: _Block,
+    frames: list[memoryview | bytes],
+    writer: RecordingWriter,
+    fmt: str,
+    frame_times: list[int],
 ) -> None:
-    """Write a block's log rows and frames in time order."""
+    """Write a block's log rows and frames in time order, in one batch: each row's payloads are
+    formatted a column at a time."""
+    n = len(block.steering)
     cols = block.columns
-    speed, accel, yaw, gas, brake = (
-        cols[k] for k in ("speed", "car_accel", "app_v_yaw", "gas", "brake")
+    steering = steering_payloads(block.steering, "steering_wheel")
+    kinematics = kinematics_payloads(
+        n, speed_mps=cols["speed"], accel_mps2=cols["car_accel"], yaw_rate_dps=cols["app_v_yaw"]
     )
-    steering, t_ns, nan_steering, frame_at = (
-        block.steering,
-        block.t_ns,
-        block.nan_steering,
-        block.frame_at,
-    )
+    controls = controls_payloads(n, throttle=cols["gas"], brake=cols["brake"])
+    t_ns, frame_at = block.t_ns, block.frame_at
+    nan_steering = block.nan_steering.tolist()
+    frame_id = CAMERA_FRONT.rsplit("/", 1)[-1]
+    messages: list[tuple[str, int, bytes]] = []
+    add = messages.append
     for i in block.rows:
         t = t_ns[i]
         if i in frame_at:
-            writer.image(CAMERA_FRONT, t, frames[frame_at[i]], fmt)
+            add((CAMERA_FRONT, t, encode_image(t, frames[frame_at[i]], fmt, frame_id)))
             frame_times.append(t)
         if not nan_steering[i]:
-            writer.steering(t, steering[i], "steering_wheel")
-        writer.kinematics(t, speed_mps=speed[i], accel_mps2=accel[i], yaw_rate_dps=yaw[i])
-        writer.controls(t, throttle=gas[i], brake=brake[i])
+            add((STEERING, t, steering[i]))
+        add((KINEMATICS, t, kinematics[i]))
+        add((CONTROLS, t, controls[i]))
+    writer.write_many(messages)
 
 
 _worker_files: dict[str, h5py.File] = {}
 
 
-def encode_frames(cam_path: str, indices: list[int], options: ImportOptions) -> list[bytes]:
+def encode_frames(
+    cam_path: str, indices: list[int], options: ImportOptions, ticket: tuple[str, int] | None = None
+) -> list[int | bytes]:
     """In a worker process: read frames `indices` (increasing) from X in slices and encode
-    each once. The camera file stays open in the worker between calls."""
+    each once. The camera file stays open in the worker between calls. With the ticket of
+    memory this worker inherited (`_Slots`), frames are written one after another into its
+    slot and returned as lengths; otherwise (or past the slot's end) as bytes."""
     path = Path(cam_path)
     if cam_path not in _worker_files:
         _worker_files.clear()
         _worker_files[cam_path] = h5py.File(path, "r")
     X = _worker_files[cam_path]["X"]
-    out: list[bytes] = []
+    memory, pos, end = None, 0, 0  # no slot: every frame comes back as bytes
+    if ticket is not None and _inherited is not None and _inherited[0] == ticket[0]:
+        memory, pos = _inherited[1], ticket[1] * SLOT_BYTES
+        end = pos + SLOT_BYTES
+    out: list[int | bytes] = []
     i = 0
-    end = indices[-1] + 1 if indices else 0  # no slice reads past the block's last frame
+    last = indices[-1] + 1 if indices else 0  # no slice reads past the block's last frame
     while i < len(indices):
         lo = indices[i]
-        hi = min(lo + FRAME_SLICE, X.shape[0], end)
+        hi = min(lo + FRAME_SLICE, X.shape[0], last)
         chunk = _read(X, lo, hi, path)
         while i < len(indices) and indices[i] < hi:
-            out.append(encode_planes(chunk[indices[i] - lo], options))
+            data = encode_planes(chunk[indices[i] - lo], options)
+            if memory is not None and pos + len(data) <= end:
+                memory[pos : pos + len(data)] = data
+                pos += len(data)
+                out.append(len(data))
+            else:
+                out.append(data)
             i += 1
     return out
 
 
-def _column(log: dict[str, np.ndarray], key: str, n: int) -> list[float | None]:
-    """A block's values of an optional signal as Python floats, or Nones when absent."""
-    col = log.get(key)
-    return [None] * n if col is None else col.tolist()
+def _column(log: dict[str, np.ndarray], key: str) -> np.ndarray | None:
+    """A block's values of an optional signal, or None when the clip lacks it."""
+    return log.get(key)
 
 
 def _provenance(job, clip: _Clip, options, source_files, frame_times):

@@ -3,7 +3,7 @@ that an output is already complete and current."""
 
 from __future__ import annotations
 
-import hashlib
+import mmap
 import os
 import stat
 import threading
@@ -12,12 +12,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import blake3
 import cv2
 import numpy as np
 
 from atn_data import __version__
 from atn_data.errors import AtnDataError, BadInputError, UnsafePathError
-from atn_data.layout import Provenance
+from atn_data.layout import HASH_ALGORITHM, Provenance
 from atn_data.reader import RecordingReader
 
 ProgressFn = Callable[[int], None]
@@ -26,6 +27,8 @@ ProgressFn = Callable[[int], None]
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
 # A driving log or sidecar: one row per frame, ~200 bytes a row; a week of 15 Hz rows.
 MAX_TABLE_BYTES = 2 * 1024 * 1024 * 1024
+# How much of a source file `hash_file` maps at once (a multiple of mmap.ALLOCATIONGRANULARITY).
+HASH_WINDOW = 8 * 1024 * 1024
 # A hobby RC car's servo throw; the default of --donkey-max-angle-deg (stated in its help).
 DONKEY_MAX_ANGLE_DEG = 25.0
 
@@ -99,20 +102,27 @@ class ImportResult:
         return lines
 
 
-def sha256_file(path: Path, chunk: int = 4 * 1024 * 1024, root: Path | None = None) -> str:
-    """Streaming sha256 of a file through one reused buffer (no new bytes object per read);
-    opened through `open_source` (no FIFO, device, or link out of `root`)."""
-    h = hashlib.sha256()
-    buf = bytearray(chunk)
-    view = memoryview(buf)
-    with os.fdopen(open_source(path, root), "rb", buffering=0) as f:
-        while n := f.readinto(buf):
-            h.update(view[:n])
+def hash_file(path: Path, root: Path | None = None) -> str:
+    """BLAKE3 (`HASH_ALGORITHM`, the provenance's digest of a source file), opened through
+    `open_source` (no FIFO, device, or link out of `root`). The file is mapped a window at a
+    time and hashed where the page cache holds it: no copy into a buffer (on a camera file the
+    copy costs half as much as the hash) and a bounded resident size."""
+    h = blake3.blake3()
+    fd = open_source(path, root)
+    try:
+        size = os.fstat(fd).st_size
+        for offset in range(0, size, HASH_WINDOW):
+            length = min(HASH_WINDOW, size - offset)
+            with mmap.mmap(fd, length, access=mmap.ACCESS_READ, offset=offset) as window:
+                window.madvise(mmap.MADV_SEQUENTIAL)
+                h.update(window)
+    finally:
+        os.close(fd)
     return h.hexdigest()
 
 
 class BackgroundHash:
-    """sha256 of large source files computed in a thread while the import runs (hashlib
+    """Digests of large source files computed in a thread while the import runs (blake3
     releases the GIL), so provenance costs no extra wall time. `entries` computes the
     provenance entries another way (a folder of images) instead of one per path."""
 
@@ -149,9 +159,9 @@ class BackgroundHash:
 
 def source_file_entry(path: Path, levels: int = 1) -> dict[str, object]:
     """Provenance entry for one source file: its name with `levels` path parts (never the
-    machine-specific folder above), size and sha256."""
+    machine-specific folder above), size and digest (under the key `HASH_ALGORITHM`)."""
     name = "/".join(path.parts[-levels:])
-    return {"name": name, "size": path.stat().st_size, "sha256": sha256_file(path)}
+    return {"name": name, "size": path.stat().st_size, HASH_ALGORITHM: hash_file(path)}
 
 
 def make_provenance(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import calendar
 import csv
-import hashlib
 import itertools
 import re
 from collections.abc import Iterator
@@ -20,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import TextIO
 
+import blake3
 import numpy as np
 
 from atn_data.errors import BadFieldError, EmptyRecordingError, MissingSignalError, UnsafePathError
@@ -29,14 +29,21 @@ from atn_data.importers.common import (
     ImportOptions,
     ImportResult,
     check_source,
+    hash_file,
     jpeg_decodes,
     make_provenance,
     open_source,
     read_source,
-    sha256_file,
     source_file_entry,
 )
-from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, LABELS, RecordingWriter
+from atn_data.layout import (
+    CAMERA_FRONT,
+    CAMERA_LEFT,
+    CAMERA_RIGHT,
+    HASH_ALGORITHM,
+    LABELS,
+    RecordingWriter,
+)
 from atn_data.progress import Advance
 from schemas.constants import MPH_TO_MPS
 
@@ -264,20 +271,21 @@ def _sidecar(rec_dir: Path, result: ImportResult) -> dict[str, Truth]:
 
 
 def folder_entry(folder: Path) -> dict[str, object] | None:
-    """Provenance of an image folder: file count and one sha256 over names and contents."""
+    """Provenance of an image folder: file count and one digest (`HASH_ALGORITHM`) over each
+    file's name and digest, in name order."""
     if not folder.is_dir():
         return None
-    h = hashlib.sha256()
+    h = blake3.blake3()
     files = 0
     for p in sorted(folder.iterdir()):
         try:
-            digest = sha256_file(p, root=folder.parent)
+            digest = hash_file(p, root=folder.parent)
         except (UnsafePathError, OSError):
             continue  # not a file the import would read: links outside, FIFOs, folders
         h.update(p.name.encode() + b"\0")
         h.update(bytes.fromhex(digest))
         files += 1
-    return {"name": f"{folder.name}/", "files": files, "sha256": h.hexdigest()}
+    return {"name": f"{folder.name}/", "files": files, HASH_ALGORITHM: h.hexdigest()}
 
 
 def source_files(job: ImportJob) -> list[dict[str, object]]:

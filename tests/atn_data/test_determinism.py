@@ -2,7 +2,8 @@
 The pipeline runs twice in separate processes that differ in everything but the inputs (folder,
 worker count, thread count, time zone, locale); both give the same bytes, and those bytes are
 the ones the fixture's own content dictates: the Udacity JPEGs pass through untouched into the
-recording and the shards, and every source file's sha256 in the provenance is the file's."""
+recording and the shards, and every source file's digest (blake3) in the provenance is the
+file's."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import blake3
 import polars as pl
 import pytest
 
@@ -69,11 +71,15 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _tree_sha(folder: Path) -> str:
-    """An image folder's provenance hash: sha256 over each file's name and content sha256."""
-    h = hashlib.sha256()
+def _b3(path: Path) -> str:
+    return blake3.blake3(path.read_bytes()).hexdigest()
+
+
+def _tree_b3(folder: Path) -> str:
+    """An image folder's provenance digest: blake3 over each file's name and content blake3."""
+    h = blake3.blake3()
     for p in sorted(folder.iterdir()):
-        h.update(p.name.encode() + b"\0" + hashlib.sha256(p.read_bytes()).digest())
+        h.update(p.name.encode() + b"\0" + blake3.blake3(p.read_bytes()).digest())
     return h.hexdigest()
 
 
@@ -105,15 +111,15 @@ def test_the_bytes_are_the_ones_the_fixture_content_dictates(pipelines):
         prov = r.provenance()
     assert got == want  # JPEGs pass through untouched, in time order
     run1 = src / "udacity" / "run1"
-    assert {e["name"]: e["sha256"] for e in prov.source_files} == {
-        "driving_log.csv": _sha(run1 / "driving_log.csv"),
-        "IMG/": _tree_sha(run1 / "IMG"),
+    assert {e["name"]: e["blake3"] for e in prov.source_files} == {
+        "driving_log.csv": _b3(run1 / "driving_log.csv"),
+        "IMG/": _tree_b3(run1 / "IMG"),
     }
     comma = root / "rec" / f"{COMMA_CLIP}.mcap"
     with RecordingReader(comma) as r:
         comma_prov = r.provenance()
     assert comma_prov.source_files and all(
-        e["sha256"] == _sha(src / "comma" / e["name"]) for e in comma_prov.source_files
+        e["blake3"] == _b3(src / "comma" / e["name"]) for e in comma_prov.source_files
     )
     # The shards hold the same JPEG bytes at the offsets the manifest records.
     shards = root / "shards-udacity"

@@ -83,7 +83,7 @@ def test_kinematics_and_controls_come_from_the_log(imported):
 
 
 def test_provenance_names_sources_with_hashes(imported):
-    import hashlib
+    import blake3
 
     with RecordingReader(imported.output) as rec:
         prov = rec.provenance()
@@ -93,8 +93,9 @@ def test_provenance_names_sources_with_hashes(imported):
     assert names == [f"camera/{COMMA_CLIP}.h5", f"log/{COMMA_CLIP}.h5"]
     assert prov.sample_rates_hz["camera"] == pytest.approx(20.0)
     assert prov.parameters["jpeg_quality"] == 95
-    assert all(len(f["sha256"]) == 64 for f in prov.source_files)
-    assert prov.source_files[0]["sha256"] != hashlib.sha256(b"").hexdigest()
+    assert all(len(f["blake3"]) == 64 and "sha256" not in f for f in prov.source_files)
+    cam = imported.job.sources["camera"]
+    assert prov.source_files[0]["blake3"] == blake3.blake3(cam.read_bytes()).hexdigest()
 
 
 def test_missing_optional_keys_give_null_fields(tmp_path):
@@ -165,3 +166,26 @@ def test_same_input_gives_identical_bytes(tmp_path):
     a = run_job(job, tmp_path / "a", ImportOptions()).output.read_bytes()
     b = run_job(job, tmp_path / "b", ImportOptions()).output.read_bytes()
     assert a == b
+
+
+@pytest.mark.parametrize("slot_bytes", [0, 40_000])
+def test_frames_past_the_shared_slot_come_pickled_to_the_same_bytes(
+    clip, imported, tmp_path, monkeypatch, slot_bytes
+):
+    """No frame fits (0) or a few do and the rest come as bytes: the same recording."""
+    from atn_data.importers import comma
+
+    monkeypatch.setattr(comma, "SLOT_BYTES", slot_bytes)  # the forked workers see it too
+    (job,) = discover(clip)
+    got = run_job(job, tmp_path, ImportOptions()).output.read_bytes()
+    assert got == imported.output.read_bytes()
+
+
+def test_a_worker_without_the_shared_memory_returns_bytes(clip):
+    from atn_data.importers import comma
+
+    cam = str(clip / "camera" / f"{COMMA_CLIP}.h5")
+    for ticket in (None, ("not-this-import", 0)):
+        frames = comma.encode_frames(cam, [0, 2, 3], ImportOptions(), ticket)
+        assert len(frames) == 3 and all(isinstance(f, bytes) for f in frames)
+    comma._worker_files.clear()

@@ -55,7 +55,7 @@ def test_records_images_and_times_as_the_tub_holds_them(tmp_path):
     assert prov.sample_rates_hz["camera"] == 20.0
     names = [f["name"] for f in prov.source_files]
     assert names[:3] == ["manifest.json", "catalog_0.catalog", "catalog_0.catalog_manifest"]
-    assert "images/" in names and all("sha256" in f for f in prov.source_files)
+    assert "images/" in names and all("blake3" in f for f in prov.source_files)
 
 
 def test_sign_on_a_left_and_a_right_bend(tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import math
 
+import blake3
 import cv2
 import numpy as np
 import pytest
@@ -55,7 +56,7 @@ def test_jpegs_pass_through_timed_by_their_header_stamps(bag, imported):
         prov = rec.provenance()
     assert prov.steer_ratio == 14.8 and "camera_swap" not in prov.parameters
     assert prov.source_files[0]["name"] == "HMB_1.bag"
-    assert prov.source_files[0]["sha256"] == hashlib.sha256(bag[0].read_bytes()).hexdigest()
+    assert prov.source_files[0]["blake3"] == blake3.blake3(bag[0].read_bytes()).hexdigest()
 
 
 def test_sign_on_a_left_and_a_right_bend(bag, imported):

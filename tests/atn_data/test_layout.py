@@ -1,0 +1,129 @@
+"""RecordingWriter's batched path: `write_many` and the column-at-a-time payloads give the
+same bytes as one `write_raw`, `steering`, `kinematics` or `controls` call per message."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import atn_data.layout as layout
+from atn_data.layout import (
+    CAMERA_FRONT,
+    CONTROLS,
+    KINEMATICS,
+    STEERING,
+    Provenance,
+    RecordingWriter,
+    controls_payloads,
+    kinematics_payloads,
+    source_digest,
+    steering_payloads,
+)
+from atn_data.reader import RecordingReader
+
+T0 = 1_454_407_018_000_000_000
+ODD = [0.0, -0.0, 1.5, -27.25, 1e-300, 1e300, 3, None, math.nan, math.inf, -math.inf, 0.1 + 0.2]
+
+
+def _messages(n: int, seed: int = 0) -> list[tuple[str, int, bytes]]:
+    """A 100 Hz log with a frame every fifth row, times that go back now and then (a source's
+    clock jitter) and payloads of many lengths; the image topic first appears mid-way."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        t = T0 + i * 10_000_000 - int(rng.integers(0, 2)) * 15_000_000
+        if i % 5 == 0 and i > n // 3:
+            out.append((CAMERA_FRONT, t, rng.bytes(int(rng.integers(50, 3000)))))
+        out.append((STEERING, t, b'{"angle_deg":%d.0,"frame":"steering_wheel"}' % i))
+        out.append((KINEMATICS, t, b"k" * int(rng.integers(1, 200))))
+        out.append((CONTROLS, t, b"{}"))
+    return out
+
+
+def _write(path, chunk_size: int, batches: list[list], one_by_one_first: int = 0) -> bytes:
+    with RecordingWriter(path, chunk_size=chunk_size) as w:
+        for i, batch in enumerate(batches):
+            if i < one_by_one_first:
+                for m in batch:
+                    w.write_raw(*m)
+            else:
+                w.write_many(batch)
+        w.add_provenance(Provenance(source_format="comma", clip_id="c"))
+        counts = dict(w.counts)
+    return path.read_bytes(), counts
+
+
+@pytest.mark.parametrize("chunk_size", [1, 700, 5000, 4 * 1024 * 1024])
+def test_write_many_is_write_raw_byte_for_byte(tmp_path, chunk_size):
+    msgs = _messages(600)
+    want, want_counts = _write(tmp_path / "a.mcap", chunk_size, [msgs], one_by_one_first=1)
+    batches = [msgs[:1], msgs[1:400], [], msgs[400:1700], msgs[1700:]]
+    got, got_counts = _write(tmp_path / "b.mcap", chunk_size, batches)
+    assert got == want and got_counts == want_counts
+    mixed, _ = _write(tmp_path / "c.mcap", chunk_size, batches, one_by_one_first=2)
+    assert mixed == want  # write_raw then write_many within one chunk
+    with RecordingReader(tmp_path / "b.mcap", require_camera=False) as rec:
+        got_times = [m.log_time_ns for m in rec.messages([STEERING])]
+    assert got_times == sorted(t for topic, t, _ in msgs if topic == STEERING)
+
+
+def test_write_many_without_the_mcap_internals_writes_one_by_one(tmp_path, monkeypatch):
+    msgs = _messages(200, seed=1)
+    want, _ = _write(tmp_path / "a.mcap", 2000, [msgs])
+    monkeypatch.setattr(layout._ChunkAccess, "of", classmethod(lambda cls, w: None))
+    got, _ = _write(tmp_path / "b.mcap", 2000, [msgs])
+    assert got == want
+
+
+def test_column_payloads_are_the_per_message_bytes(tmp_path):
+    n = len(ODD)
+    rev = ODD[::-1]
+    with RecordingWriter(tmp_path / "one.mcap") as w:
+        for i in range(n):
+            t = T0 + i
+            w.steering(t, ODD[i], "road_wheel")
+            w.kinematics(t, speed_mps=ODD[i], accel_mps2=rev[i], curb_distance_m=ODD[i])
+            w.controls(t, throttle=rev[i], brake=None)
+    steer = steering_payloads(ODD, "road_wheel")
+    kin = kinematics_payloads(
+        n, speed_mps=ODD, accel_mps2=np.array(rev, float), curb_distance_m=ODD
+    )
+    ctl = controls_payloads(n, throttle=rev)
+    batch = []
+    for i in range(n):
+        t = T0 + i
+        batch += [(STEERING, t, steer[i]), (KINEMATICS, t, kin[i]), (CONTROLS, t, ctl[i])]
+    with RecordingWriter(tmp_path / "many.mcap") as w:
+        w.write_many(batch)
+    assert (tmp_path / "many.mcap").read_bytes() == (tmp_path / "one.mcap").read_bytes()
+
+
+def test_column_payloads_refuse_what_the_methods_refuse():
+    with pytest.raises(ValueError, match="frame"):
+        steering_payloads([1.0], "wheel")
+    with pytest.raises(ValueError, match="expected 2"):
+        kinematics_payloads(2, speed_mps=[1.0])
+
+
+def test_source_digest_reads_new_and_old_provenance():
+    assert source_digest({"name": "a", "blake3": "ab"}) == ("blake3", "ab")
+    assert source_digest({"name": "a", "sha256": "cd"}) == ("sha256", "cd")
+    assert source_digest({"name": "a"}) is None
+
+
+@pytest.mark.parametrize(
+    "t", [0, 1, 999_999_999, 10**9, T0, T0 + 123_456_789, 2**63 - 1, -1, -(10**9) - 5]
+)
+@pytest.mark.parametrize(
+    "data, fmt, frame_id", [(b"", "", ""), (b"\xff\xd8" * 100, "jpeg", "front"), (b"x", "png", "é")]
+)
+def test_encode_image_writes_what_protobuf_writes(t, data, fmt, frame_id):
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    msg = CompressedImage(data=data, format=fmt, frame_id=frame_id)
+    msg.timestamp.FromNanoseconds(t)
+    want = msg.SerializeToString()
+    assert layout.encode_image(t, data, fmt, frame_id) == want
+    assert layout.encode_image(t, memoryview(bytearray(data)), fmt, frame_id) == want
