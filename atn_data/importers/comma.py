@@ -33,7 +33,6 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    ProgressFn,
     check_source,
     encode_planes,
     make_provenance,
@@ -49,6 +48,7 @@ from atn_data.layout import (
     kinematics_payloads,
     steering_payloads,
 )
+from atn_data.progress import Advance
 from schemas.constants import COMMA_STEER_RATIO
 
 REQUIRED_LOG_KEYS = ("times", "cam1_ptr", "steering_angle")
@@ -159,7 +159,7 @@ class _Clip:
 
 
 def import_comma(
-    job: ImportJob, out_path: Path, options: ImportOptions, progress: ProgressFn | None = None
+    job: ImportJob, out_path: Path, options: ImportOptions, progress: Advance | None = None
 ) -> ImportResult:
     """Import one Comma clip pair into `out_path` (atomically).
 

@@ -21,7 +21,6 @@ from atn_data.errors import AtnDataError, BadInputError, UnsafePathError
 from atn_data.layout import HASH_ALGORITHM, Provenance
 from atn_data.reader import RecordingReader
 
-ProgressFn = Callable[[int], None]
 # The most a source image can hold: a 320x160 frame is ~20 KB as JPEG; even an 8000x6000 PNG
 # fits. Bounds what one read takes whatever the file claims to be.
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
