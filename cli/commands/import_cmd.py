@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from atn_data.errors import AtnDataError, OutputError
+from atn_data.import_options import ImportOptions
 from atn_data.safe_write import prepare_output_folder
 from cli.common import (
     BAD_INPUT,
@@ -30,9 +31,7 @@ from cli.common import (
 if TYPE_CHECKING:  # the importers pull in h5py, OpenCV and mcap: only when importing
     from atn_data.importers import Discovery, ImportJob, ImportResult
 
-DONKEY_MAX_ANGLE_DEG = 25.0  # atn_data.importers.common.DONKEY_MAX_ANGLE_DEG (checked in tests)
-# --image-format, --jpeg-quality and --keep-resolution default to ImportOptions' fields, written
-# out as that one is, so that `--help` need not import OpenCV (tests/cli/test_option_defaults.py).
+# The options' defaults are ImportOptions' own (atn_data.import_options: no OpenCV at --help).
 
 
 def _found(found: Discovery) -> None:
@@ -161,23 +160,25 @@ def import_(
             help="Encoding of frames that are not JPEG already (Comma, comma2k19, raw bag "
             "images): jpeg | png.",
         ),
-    ] = "jpeg",
-    jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", help="JPEG quality 1-100.")] = 95,
+    ] = ImportOptions.image_format,
+    jpeg_quality: Annotated[
+        int, typer.Option("--jpeg-quality", help="JPEG quality 1-100.")
+    ] = ImportOptions.jpeg_quality,
     donkey_max_angle_deg: Annotated[
         float,
         typer.Option(
             "--donkey-max-angle-deg",
             help="Road-wheel degrees of DonkeyCar's user/angle +-1 (the angle has no unit; "
-            "default 25, a hobby car's servo throw).",
+            f"default {ImportOptions.donkey_max_angle_deg:g}, a hobby car's servo throw).",
         ),
-    ] = DONKEY_MAX_ANGLE_DEG,
+    ] = ImportOptions.donkey_max_angle_deg,
     keep_resolution: Annotated[
         bool,
         typer.Option(
             "--keep-resolution",
             help="Keep comma2k19's 1164x874 frames (default: resized to the models' 320x160).",
         ),
-    ] = False,
+    ] = ImportOptions.keep_resolution,
     executor: ExecutorOption = "local",
     ray_address: RayAddressOption = None,
 ) -> None:
@@ -193,7 +194,7 @@ def import_(
     On a Ray cluster (--executor ray), one task per clip; --out must be a folder every node
     sees.
     """
-    from atn_data.importers import FORMATS, ImportOptions, discover_all
+    from atn_data.importers import FORMATS, discover_all
 
     if fmt not in FORMATS:
         raise typer.BadParameter(f"must be one of {', '.join(FORMATS)}", param_hint="--format")

@@ -48,6 +48,8 @@ def _show(info: RecordingInfo) -> None:
     for ch in info.channels:
         if ch.gaps:
             console.print(f"gaps (> 2 periods) in {ch.topic}: {_gaps(info, ch)}", highlight=False)
+    from atn_data.layout import source_digest  # mcap: already loaded to read the recording
+
     prov = info.provenance
     if prov:
         console.print(f"source: {describe(prov['source_format'])}", highlight=False)
@@ -57,7 +59,8 @@ def _show(info: RecordingInfo) -> None:
             highlight=False,
         )
         for f in prov["source_files"]:
-            console.print(f"  {f.get('name')}  sha256 {f.get('sha256', '')[:16]}…", highlight=False)
+            algorithm, digest = source_digest(f) or ("digest", "")
+            console.print(f"  {f.get('name')}  {algorithm} {digest[:16]}…", highlight=False)
         if prov["parameters"]:
             console.print(f"  parameters: {json.dumps(prov['parameters'], sort_keys=True)}")
 

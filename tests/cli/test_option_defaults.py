@@ -1,8 +1,8 @@
 """Every option that sets a config field defaults to that field's default. The CLI reads it from
 the dataclass, kept where `--help` imports it without torch, the simulator or OpenCV
-(atn_model.config, CurateConfig, ViewOptions), or from the ground-floor constant the dataclass
-reads (drive's --speed, schemas.constants); this guards that each option names the right field.
-Only import's are still written out (ImportOptions' module imports OpenCV)."""
+(atn_model.config, CurateConfig, ViewOptions, atn_data.import_options), or from the
+ground-floor constant the dataclass reads (drive's --speed, schemas.constants); this guards that
+each option names the right field."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 import typer
 
 from atn_data.curate.config import CurateConfig
-from atn_data.importers.common import ImportOptions
+from atn_data.import_options import ImportOptions
 from atn_data.view.context import ViewOptions
 from atn_model.config import AblateConfig, EvalConfig, ModelConfig, PretrainConfig, TrainConfig
 from atn_sim.udacity.server import DriveConfig

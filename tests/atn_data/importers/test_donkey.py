@@ -12,7 +12,6 @@ from atn_data.importers import ImportOptions, discover, run_job
 from atn_data.importers.common import DONKEY_MAX_ANGLE_DEG
 from atn_data.layout import CAMERA_FRONT, CONTROLS, KINEMATICS, STEERING
 from atn_data.reader import RecordingReader
-from cli.commands.import_cmd import DONKEY_MAX_ANGLE_DEG as CLI_DEFAULT
 from tests.fixtures.donkey_tub import BEND, LOOP_MS, T0_MS, steering_by_bend, write_donkey_tub
 
 
@@ -82,7 +81,6 @@ def test_max_angle_option_scales_and_is_recorded(tmp_path):
     assert min(steering) == pytest.approx(-BEND * 30.0)
     with RecordingReader(result.output) as rec:
         assert rec.provenance().parameters["donkey_max_angle_deg"] == 30.0
-    assert CLI_DEFAULT == DONKEY_MAX_ANGLE_DEG  # the CLI's default is the one its help states
 
 
 def test_deleted_records_are_never_imported_and_are_counted(tmp_path):
