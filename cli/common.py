@@ -100,28 +100,39 @@ def table(*columns: tuple[str, str], title: str | None = None) -> Table:
 
 
 class Bar:
-    """The library's progress hook (`atn_data.progress.Progress`) on a rich progress bar: one
-    task per piece of work, the one before shown complete when the next starts."""
+    """The library's progress hook (`atn_data.progress.Progress`) on the house progress bar:
+    each piece of work its own bar, the one before left on screen, shown complete, when the
+    next starts, so log lines printed between fall between the bars they came between."""
 
-    def __init__(self, bar: Progress) -> None:
-        self.bar = bar
+    def __init__(self) -> None:
+        self.bar: Progress | None = None
         self.task: TaskID | None = None
 
     def start(self, description: str, total: int | None) -> None:
-        if self.task is not None:
-            self.bar.update(self.task, completed=self.bar.tasks[self.task].total or 0)
+        self.close()
+        self.bar = progress()
+        self.bar.start()
         self.task = self.bar.add_task(description, total=total or None)
 
     def advance(self, n: int) -> None:
-        if self.task is not None:
+        if self.bar is not None and self.task is not None:
             self.bar.advance(self.task, n)
+
+    def close(self) -> None:
+        if self.bar is not None and self.task is not None:
+            self.bar.update(self.task, completed=self.bar.tasks[self.task].total or 0)
+            self.bar.stop()
+        self.bar, self.task = None, None
 
 
 @contextmanager
 def bars() -> Iterator[Bar]:
-    """A progress bar in the house style for the length of a library call."""
-    with progress() as bar:
-        yield Bar(bar)
+    """Progress bars in the house style for the length of a library call."""
+    shown = Bar()
+    try:
+        yield shown
+    finally:
+        shown.close()
 
 
 def report_error(exc: AtnDataError) -> None:
