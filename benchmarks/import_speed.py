@@ -4,7 +4,7 @@ The floor is what any importer must do: read the frames from the HDF5 file and J
 with OpenCV, nothing else. Each side runs in its own process so its peak RSS is its own; the
 import also runs on a clip half as long to show that memory is flat in clip length.
 
-    .venv/bin/python benchmarks/import_speed.py [--frames 5000]
+    .venv/bin/python benchmarks/import_speed.py [--frames 5000] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -72,35 +73,63 @@ def write_log(path: Path, frames: int, clip: int = 0) -> None:
         f["brake"] = np.zeros(rows)
 
 
-FLOOR = """
+# CPU of the timed section, read the same way in both children: getrusage of the process
+# (RUSAGE_SELF: all its threads, the import's hashing thread too) plus its reaped children
+# (RUSAGE_CHILDREN: the import's encode workers, which run_job's pool joins before it
+# returns). `children_left` checks that: it reaps any child that ended and says whether one
+# still runs (whose CPU RUSAGE_CHILDREN would miss).
+SECTION_CPU = """
+import os, resource
+def cpu_s():
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+def children_left():
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return False  # no child at all: every one was reaped, its CPU is counted
+        if pid == 0:
+            return True
+"""
+
+FLOOR = (
+    SECTION_CPU
+    + """
 import sys, time, h5py, cv2, json
 sys.path.insert(0, sys.argv[2])
 from memory import peak_rss_mb
 path = sys.argv[1]
-t = time.perf_counter(); n = 0
+c = cpu_s(); t = time.perf_counter(); n = 0
 with h5py.File(path, "r") as f:
     X = f["X"]
     for a in range(0, X.shape[0], 128):
         for img in X[a:a + 128]:
             bgr = cv2.merge((img[2], img[1], img[0]))  # the fastest CHW RGB -> HWC BGR
             ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]); n += 1
-print(json.dumps({"frames": n, "seconds": time.perf_counter() - t, "rss_mb": peak_rss_mb()}))
+seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
+print(json.dumps({"frames": n, "seconds": seconds, "rss_mb": peak_rss_mb(),
+                  "section_cpu_s": section_cpu, "children_left": left}))
 """
+)
 
-IMPORT = """
+IMPORT = (
+    SECTION_CPU
+    + """
 import sys, time, json
 from pathlib import Path
 sys.path.insert(0, sys.argv[3])
 from memory import peak_rss_mb
 from atn_data.importers import ImportOptions, discover, run_job
 (job,) = discover(Path(sys.argv[1]))
-t = time.perf_counter()
+c = cpu_s(); t = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
-import resource
+seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
 workers_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # forked, no exec
-print(json.dumps({"frames": r.frames, "seconds": time.perf_counter() - t, "rss_mb": peak_rss_mb(),
-                  "workers_mb": workers_mb}))
+print(json.dumps({"frames": r.frames, "seconds": seconds, "rss_mb": peak_rss_mb(),
+                  "workers_mb": workers_mb, "section_cpu_s": section_cpu, "children_left": left}))
 """
+)
 
 
 def _run_measured(code: str, *args: str) -> dict:
@@ -117,24 +146,51 @@ def _run_measured(code: str, *args: str) -> dict:
     return result
 
 
+def _median_run(runs: list[dict]) -> dict:
+    """One side's runs as one: median times and CPU, the highest peak RSS."""
+    out = dict(runs[0])
+    for key in ("seconds", "section_cpu_s", "cpu_s"):
+        out[key] = statistics.median(r[key] for r in runs)
+    for key in ("peak_rss_mb", "workers_mb"):
+        if key in out:
+            out[key] = max(r[key] for r in runs)
+    out["children_left"] = any(r["children_left"] for r in runs)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=5000)
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="runs of each side, alternately (medians count)"
+    )
     args = parser.parse_args()
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         long_clip = make_clip(tmp / "long", args.frames)
         short_clip = make_clip(tmp / "short", args.frames // 2)
+        os.sync()  # the clips' pages written back now, not by the kernel while either side runs
         cam = next((long_clip / "camera").glob("*.h5"))
-        floor = _run_measured(FLOOR, str(cam), HERE)
-        imp = _run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE)
+        floors, imports = [], []
+        for _ in range(args.repeat):
+            floors.append(_run_measured(FLOOR, str(cam), HERE))
+            imports.append(_run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE))
         short = _run_measured(IMPORT, str(short_clip), str(tmp / "out_short"), HERE)
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
+    floor, imp = _median_run(floors), _median_run(imports)
+    round_ratios = sorted(
+        (i["section_cpu_s"] / i["frames"]) / (f["section_cpu_s"] / f["frames"])
+        for f, i in zip(floors, imports, strict=True)
+    )
     fps_floor = floor["frames"] / floor["seconds"]
     fps_import = imp["frames"] / imp["seconds"]
     ratio = fps_import / fps_floor
     print(f"clip: {args.frames} frames, 160x320 RGB, 100 Hz log; output {out_mb:.0f} MB")
+    print(
+        f"each side run {args.repeat} times, alternately; medians below (the timed-section CPU "
+        f"ratio of each round: {', '.join(f'{r:.2f}x' for r in round_ratios)})"
+    )
     print(
         f"floor  (h5py read + cv2 JPEG q95): {fps_floor:8.1f} frames/s  "
         f"peak RSS {floor['peak_rss_mb']:.0f} MB"
@@ -147,12 +203,23 @@ def main() -> None:
         f"import's encode workers (forked, pages shared with it): peak RSS "
         f"{imp['workers_mb']:.0f} MB each at most"
     )
-    cpu_floor = floor["cpu_s"] / floor["frames"] * 1e6
-    cpu_import = imp["cpu_s"] / imp["frames"] * 1e6
+    for name, side in (("floor", floor), ("import", imp)):
+        if side["children_left"]:
+            raise SystemExit(f"{name}: a child still ran after the timed section, CPU uncounted")
+    sec_floor, sec_import = (r["section_cpu_s"] / r["frames"] * 1e6 for r in (floor, imp))
+    all_floor, all_import = (r["cpu_s"] / r["frames"] * 1e6 for r in (floor, imp))
     print(
-        f"CPU time per frame: floor {cpu_floor:.0f} us, import {cpu_import:.0f} us (the import "
-        "also hashes its sources and writes 15 log messages per frame; its frames are encoded "
-        "by 2 worker processes)"
+        f"CPU time per frame over the timed section (the one the wall clock times: after each "
+        f"child's imports, up to the end of its work; the import's 2 encode workers included, "
+        f"joined when run_job returns): floor {sec_floor:.0f} us, import {sec_import:.0f} us "
+        "(the import also hashes its sources and writes 15 log messages per frame)"
+    )
+    print(
+        f"CPU time per frame of the whole process (wait4, interpreter start-up and imports "
+        f"too): floor {all_floor:.0f} us, import {all_import:.0f} us; outside the timed "
+        f"section (start-up, imports, exit) floor {floor['cpu_s'] - floor['section_cpu_s']:.2f}"
+        f" s, import {imp['cpu_s'] - imp['section_cpu_s']:.2f} s, once per process whatever "
+        f"the clip's length (this clip: {args.frames} frames; a Comma clip: 40k-100k)"
     )
     print(
         f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, on "
@@ -166,10 +233,15 @@ def main() -> None:
         f"ratio import/floor = {ratio:.2f}x (target >= {TARGET_RATIO}x): "
         f"{'PASS' if ratio >= TARGET_RATIO else 'FAIL'}"
     )
-    cpu_ratio = cpu_import / cpu_floor
+    cpu_ratio = sec_import / sec_floor
+    cpu_ok = cpu_ratio <= TARGET_CPU_RATIO
     print(
-        f"CPU per frame import/floor = {cpu_ratio:.2f}x (target <= {TARGET_CPU_RATIO}x): "
-        f"{'PASS' if cpu_ratio <= TARGET_CPU_RATIO else 'FAIL'}"
+        f"CPU per frame import/floor = {cpu_ratio:.2f}x over the timed section, as the wall "
+        f"ratio (target <= {TARGET_CPU_RATIO}x): {'PASS' if cpu_ok else 'FAIL'}"
+    )
+    print(
+        f"CPU per frame import/floor = {all_import / all_floor:.2f}x over the whole process "
+        "(start-up included)"
     )
     rss_ok = imp["peak_rss_mb"] < RSS_LIMIT_MB
     print(

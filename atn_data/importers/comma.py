@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
+from itertools import compress
 from pathlib import Path
 
 import h5py
@@ -42,9 +43,10 @@ from atn_data.layout import (
     CONTROLS,
     KINEMATICS,
     STEERING,
+    Payload,
     RecordingWriter,
     controls_payloads,
-    encode_image,
+    image_parts,
     kinematics_payloads,
     steering_payloads,
 )
@@ -325,7 +327,8 @@ def _write_block(
     frame_times: list[int],
 ) -> None:
     """Write a block's log rows and frames in time order, in one batch: each row's payloads are
-    formatted a column at a time."""
+    formatted a column at a time, and laid out in row order (frame, steering, kinematics,
+    controls; those a row lacks left out) by a mask rather than a loop over rows."""
     n = len(block.steering)
     cols = block.columns
     steering = steering_payloads(block.steering, "steering_wheel")
@@ -333,22 +336,31 @@ def _write_block(
         n, speed_mps=cols["speed"], accel_mps2=cols["car_accel"], yaw_rate_dps=cols["app_v_yaw"]
     )
     controls = controls_payloads(n, throttle=cols["gas"], brake=cols["brake"])
-    t_ns, frame_at = block.t_ns, block.frame_at
-    nan_steering = block.nan_steering.tolist()
+    t_ns = block.t_ns
     frame_id = CAMERA_FRONT.rsplit("/", 1)[-1]
-    messages: list[tuple[str, int, bytes]] = []
-    add = messages.append
-    for i in block.rows:
-        t = t_ns[i]
-        if i in frame_at:
-            add((CAMERA_FRONT, t, encode_image(t, frames[frame_at[i]], fmt, frame_id)))
-            frame_times.append(t)
-        if not nan_steering[i]:
-            add((STEERING, t, steering[i]))
-        add((KINEMATICS, t, kinematics[i]))
-        add((CONTROLS, t, controls[i]))
-    writer.write_many(messages)
+    images: list[Payload | None] = [None] * n
+    for row, j in block.frame_at.items():  # rows in increasing order
+        t = t_ns[row]
+        images[row] = image_parts(t, frames[j], fmt, frame_id)  # the frame copied once
+        frame_times.append(t)
+    present = np.zeros((n, 4), dtype=bool)
+    present[block.rows, 1:] = True
+    present[:, 1] &= ~block.nan_steering
+    present[list(block.frame_at), 0] = True  # frames are of rows with a sound time
+    present = present.ravel()
+    payloads: list[Payload | None] = [None] * (4 * n)
+    payloads[0::4], payloads[1::4], payloads[2::4], payloads[3::4] = (
+        images,
+        steering,
+        kinematics,
+        controls,
+    )
+    topics = compress(_ROW_TOPICS * n, present)
+    times = np.repeat(np.asarray(t_ns, dtype=np.int64), 4)[present].tolist()
+    writer.write_many(zip(topics, times, compress(payloads, present), strict=True))
 
+
+_ROW_TOPICS = [CAMERA_FRONT, STEERING, KINEMATICS, CONTROLS]  # a row's messages, in order
 
 _worker_files: dict[str, h5py.File] = {}
 

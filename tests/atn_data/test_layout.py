@@ -69,6 +69,24 @@ def test_write_many_is_write_raw_byte_for_byte(tmp_path, chunk_size):
     assert got_times == sorted(t for topic, t, _ in msgs if topic == STEERING)
 
 
+@pytest.mark.parametrize("chunk_size", [1, 700, 5000, 4 * 1024 * 1024])
+def test_write_raw_between_batches_is_the_same_bytes(tmp_path, chunk_size):
+    """write_many holds the open chunk's records itself: a write_raw after it (and a batch
+    after that, and a channel registered by write_raw) still lands in order."""
+    msgs = _messages(600, seed=2)
+    want, want_counts = _write(tmp_path / "a.mcap", chunk_size, [msgs], one_by_one_first=1)
+    with RecordingWriter(tmp_path / "b.mcap", chunk_size=chunk_size) as w:
+        w.write_many(msgs[:300])
+        for m in msgs[300:900]:  # the image topic's channel is registered here
+            w.write_raw(*m)
+        w.write_many(msgs[900:1500])
+        w.write_raw(*msgs[1500])
+        w.write_many(msgs[1501:])
+        w.add_provenance(Provenance(source_format="comma", clip_id="c"))
+        got_counts = dict(w.counts)
+    assert (tmp_path / "b.mcap").read_bytes() == want and got_counts == want_counts
+
+
 def test_write_many_without_the_mcap_internals_writes_one_by_one(tmp_path, monkeypatch):
     msgs = _messages(200, seed=1)
     want, _ = _write(tmp_path / "a.mcap", 2000, [msgs])
@@ -127,3 +145,31 @@ def test_encode_image_writes_what_protobuf_writes(t, data, fmt, frame_id):
     want = msg.SerializeToString()
     assert layout.encode_image(t, data, fmt, frame_id) == want
     assert layout.encode_image(t, memoryview(bytearray(data)), fmt, frame_id) == want
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["batched", "one-by-one"])
+@pytest.mark.parametrize("chunk_size", [700, 4 * 1024 * 1024])
+def test_write_many_takes_payloads_in_parts(tmp_path, monkeypatch, fast, chunk_size):
+    """A payload given as parts (`image_parts`: views of memory the caller reuses once
+    write_many returns) is written as its joined bytes."""
+    msgs = _messages(300, seed=3)
+    want, _ = _write(tmp_path / "a.mcap", chunk_size, [msgs[:500], msgs[500:]])
+    if not fast:
+        monkeypatch.setattr(layout._ChunkAccess, "of", classmethod(lambda cls, w: None))
+    memory = bytearray(b"".join(p for _, _, p in msgs))
+    with RecordingWriter(tmp_path / "b.mcap", chunk_size=chunk_size) as w:
+        for batch in (msgs[:500], msgs[500:]):
+            start = sum(len(p) for _, _, p in msgs[: msgs.index(batch[0])])
+            parted, pos = [], start
+            for topic, t, p in batch:
+                view = memoryview(memory)[pos : pos + len(p)]
+                parted.append((topic, t, (b"", view[:7], view[7:]) if topic == CAMERA_FRONT else p))
+                pos += len(p)
+            w.write_many(parted)
+            memory[start:pos] = bytes(pos - start)  # the caller's memory reused
+        w.add_provenance(Provenance(source_format="comma", clip_id="c"))
+    assert (tmp_path / "b.mcap").read_bytes() == want
+    t, frame = T0 + 123_456_789, b"\xff\xd8" * 50
+    assert b"".join(layout.image_parts(t, memoryview(frame), "jpeg", "front")) == (
+        layout.encode_image(t, frame, "jpeg", "front")
+    )
