@@ -105,12 +105,17 @@ def _child(kind: str, src: str, dst: str, topics: str) -> None:
     import atn_data.view  # noqa: F401 - imports are not part of what is timed
 
     before = resource.getrusage(resource.RUSAGE_SELF)
+    main0 = time.thread_time()
     t0 = time.perf_counter()
     frames = (_copy if kind == "copy" else _view)(Path(src), Path(dst), chosen)
     seconds = time.perf_counter() - t0
+    main_cpu = time.thread_time() - main0
     after = resource.getrusage(resource.RUSAGE_SELF)
     cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    out = {"frames": frames, "seconds": seconds, "cpu_s": cpu, "rss_mb": peak_rss_mb()}
+    out = {
+        "frames": frames, "seconds": seconds, "cpu_s": cpu, "main_cpu_s": main_cpu,
+        "rss_mb": peak_rss_mb(),
+    }  # fmt: skip
     print(json.dumps(out))
 
 
@@ -173,6 +178,12 @@ def main() -> None:
                 f"{1e6 * copy['cpu_s'] / copy['frames']:.0f} us "
                 f"(target >= {TARGET_FPS} frames/s and ratio >= {TARGET_RATIO}: {verdict})"
             )
+            # Where the view's CPU goes: this thread (reading, handlers, Arrow columns), the
+            # others (the label decode pool, Rerun's encoder and file writer, LZ4 included).
+            main_us = 1e6 * view["main_cpu_s"] / view["frames"]
+            other_us = 1e6 * (view["cpu_s"] - view["main_cpu_s"]) / view["frames"]
+            print(f"{'':>15}  view CPU per frame: main thread {main_us:.0f} us, other threads "
+                  f"{other_us:.0f} us")  # fmt: skip
             ok &= met
             views[name] = view
         long = _run("view", src2, tmp / "view2.rrd", "")

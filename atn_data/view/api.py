@@ -3,6 +3,9 @@ stream each input into one Rerun recording."""
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -100,23 +103,37 @@ def plan(
     return list(clips.values()), runs, usable
 
 
+@contextmanager
+def _older_objects_frozen() -> Iterator[None]:
+    """The objects alive before logging (modules, classes: hundreds of thousands with Rerun,
+    torch and polars imported) left out of the cyclic collector's passes while messages are
+    logged, and given back to it after. A full pass over them costs more than the view's own
+    garbage: 30-40 ms of a 3000-frame recording's view."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def log_sources(
     ctx: ViewContext, sources: list[inputs.Source], errors: list[AtnDataError] | None = None
 ) -> ViewSummary:
     """Stream every source into the context's recording; returns what was logged. A source
     that fails part way keeps what it logged; its error goes to `errors`."""
     errors = [] if errors is None else errors
-    for s in sources:
-        try:
-            if s.kind == inputs.RECORDING:
-                log_recording(ctx, s.path)
-            elif s.kind == inputs.SHARDS:
-                log_shards(ctx, s.path)
-            elif s.kind == inputs.RUN:
-                log_run(ctx, s.path)
-        except AtnDataError as exc:
-            errors.append(exc)
-    ctx.logger.flush()
+    with _older_objects_frozen():
+        for s in sources:
+            try:
+                if s.kind == inputs.RECORDING:
+                    log_recording(ctx, s.path)
+                elif s.kind == inputs.SHARDS:
+                    log_shards(ctx, s.path)
+                elif s.kind == inputs.RUN:
+                    log_run(ctx, s.path)
+            except AtnDataError as exc:
+                errors.append(exc)
+        ctx.logger.flush()
     summary = ViewSummary(rows=dict(ctx.logger.rows_sent), errors=errors)
     for clip_id, index in ctx.clips.items():
         summary.frames[clip_id] = _frames(ctx, index.root)

@@ -42,13 +42,17 @@ class _Column:
 
 class ColumnLogger:
     """Buffers rows per entity and sends each entity's rows once `batch_rows` rows or
-    `batch_bytes` bytes are pending; `flush()` sends the rest."""
+    `batch_bytes` bytes are pending; `flush()` sends the rest.
+
+    1 MB, not more: Rerun's file writer copies each chunk into its encoding, LZ4-compresses it
+    and writes it, and with 8 MB camera chunks it spent about twice the CPU (fresh pages for
+    each big buffer, nothing left in cache between the steps)."""
 
     def __init__(
         self,
         rec: rr.RecordingStream,
         batch_rows: int = 512,
-        batch_bytes: int = 8 * 1024 * 1024,
+        batch_bytes: int = 1024 * 1024,
     ) -> None:
         self.rec = rec
         self.batch_rows = batch_rows

@@ -2,9 +2,12 @@
 labels as OpenCV writes them (every row "None" or "Sub" filtered, no ancillary chunks).
 
 `cv2.imdecode` spends about three times zlib's inflate on such a 160x320 label (libpng's
-per-row unfiltering and set-up); inflating with `zlib` and undoing "Sub" as one vectorised
-running sum gives the same pixels for a third of the CPU. Anything else returns None, and the
-caller decodes with OpenCV as before.
+per-row unfiltering and set-up). Here the IDAT stream is inflated raw, without zlib's Adler-32
+pass over the output (as costly as the inflate itself at this size; the chunk CRCs, checked
+first, already cover every compressed byte), and "Sub" is undone through OpenCV's integral
+image: a row's running sum is the difference of two rows of the 2-D one, and mod 256 only the
+low byte of each sum matters. Same pixels, under a third of cv2.imdecode's CPU. Anything else
+returns None, and the caller decodes with OpenCV as before.
 """
 
 from __future__ import annotations
@@ -12,12 +15,15 @@ from __future__ import annotations
 import struct
 import zlib
 
+import cv2
 import numpy as np
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _IHDR_GRAY8 = (8, 0, 0, 0, 0)  # bit depth, colour type, compression, filter, interlace
 _NONE, _SUB = 0, 1
 _MAX_PIXELS = 1 << 26
+# cv2.integral sums into int32: 255 * pixels must not overflow it.
+_MAX_INTEGRAL_PIXELS = (1 << 31) // 256
 
 
 def _chunks(data: bytes) -> tuple[tuple[int, int], bytes] | None:
@@ -69,11 +75,8 @@ def decode_gray8(data: bytes, out: np.ndarray | None = None) -> np.ndarray | Non
     (w, h), payload = parsed
     if out is not None and out.shape != (h, w):
         return None
-    try:
-        raw = zlib.decompress(payload)
-    except zlib.error:
-        return None
-    if len(raw) != h * (w + 1):
+    raw = _inflate(payload)
+    if raw is None or len(raw) != h * (w + 1):
         return None
     rows = np.frombuffer(raw, np.uint8).reshape(h, w + 1)
     filters = rows[:, 0]
@@ -92,9 +95,38 @@ def decode_gray8(data: bytes, out: np.ndarray | None = None) -> np.ndarray | Non
     return out
 
 
+def _inflate(payload: bytes) -> bytes | None:
+    """The deflate data of a zlib stream (method 8, no preset dictionary), inflated to its end;
+    the trailing Adler-32 is not recomputed (see the module's note). None if it is not one."""
+    if len(payload) < 6:
+        return None
+    cmf, flg = payload[0], payload[1]
+    if cmf & 0x0F != 8 or cmf >> 4 > 7 or (cmf << 8 | flg) % 31 or flg & 0x20:
+        return None
+    inflater = zlib.decompressobj(-15)
+    try:
+        raw = inflater.decompress(memoryview(payload)[2:])
+    except zlib.error:
+        return None
+    if not inflater.eof or len(inflater.unused_data) != 4:
+        return None
+    return raw
+
+
 def _undo_sub(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """PNG's "Sub" filter undone into `out`: the running sum (mod 256) along each row, taken
-    down the columns of the transpose, the axis numpy vectorises (a sum along rows runs element
-    by element, three times slower)."""
-    np.cumsum(np.ascontiguousarray(rows.T), axis=0, dtype=np.uint8, out=out.T)
+    """PNG's "Sub" filter undone into `out`: the running sum (mod 256) along each row. From
+    OpenCV's integral image S (int32, one row and column of zeros in front), row y's running
+    sum is S[y + 1, 1:] - S[y, 1:]; mod 256 that is the difference of the sums' low bytes,
+    which `extractChannel` takes out as uint8 (little-endian: channel 0 of the int32 seen as 4
+    bytes)."""
+    h, w = rows.shape
+    if h * w > _MAX_INTEGRAL_PIXELS or not _LITTLE_ENDIAN:
+        np.cumsum(np.ascontiguousarray(rows.T), axis=0, dtype=np.uint8, out=out.T)
+        return out
+    sums = cv2.integral(rows, sdepth=cv2.CV_32S)
+    low = cv2.extractChannel(sums.view(np.uint8).reshape(h + 1, w + 1, 4), 0)
+    np.subtract(low[1:, 1:], low[:-1, 1:], out=out)
     return out
+
+
+_LITTLE_ENDIAN = np.little_endian

@@ -101,3 +101,37 @@ def test_a_block_of_labels_decoded_either_way(tmp_path):
     other = Image(cv2.imencode(".png", _labels(0, 8, 8))[1].tobytes(), "png")
     with pytest.raises(BadInputError, match="label size"):
         decode_label_block(tmp_path / "x.mcap", [0, 1], [images[1], other])
+
+
+@pytest.mark.parametrize("integral", [True, False])
+def test_sub_undone_as_a_running_sum_mod_256(monkeypatch, integral):
+    """The integral-image path and the plain running sum (kept for images too large for
+    int32 sums) agree with a row-wise cumulative sum."""
+    from atn_data.view import png
+
+    if not integral:
+        monkeypatch.setattr(png, "_MAX_INTEGRAL_PIXELS", 0)
+    rng = np.random.default_rng(7)
+    raw = rng.integers(0, 256, (40, 97), dtype=np.uint8)  # a filter byte, then the row
+    out = np.empty((40, 96), np.uint8)
+    assert png._undo_sub(raw[:, 1:], out) is out
+    np.testing.assert_array_equal(out, np.cumsum(raw[:, 1:].astype(np.int64), axis=1) % 256)
+
+
+def test_zlib_streams_it_does_not_take():
+    """A stream without its Adler-32 trailer, with a preset dictionary or not deflate is left
+    to OpenCV (which then judges it), as is a stream with bytes after its end."""
+    from atn_data.view import png
+
+    body = b"\x01" + bytes(8)
+    good = zlib.compress(body)
+    assert png._inflate(good) == body
+    with_dict = zlib.compressobj(zdict=b"abc")
+    for bad in (
+        good[:-4],
+        good + b"x",
+        with_dict.compress(body) + with_dict.flush(),
+        bytes([good[0] & 0xF0 | 7]) + good[1:],
+        b"",
+    ):
+        assert png._inflate(bad) is None
