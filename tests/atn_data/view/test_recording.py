@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 from pathlib import Path
@@ -126,6 +127,20 @@ def test_rerun_verifies_the_file(saved):
 def test_no_partial_file_left(saved):
     out, _summary, _rrd = saved
     assert sorted(p.name for p in out.parent.iterdir()) == ["view.rrd"]
+
+
+def test_garbage_collector_left_as_found(rec, tmp_path):
+    """The view freezes older objects out of the collector only while it logs, and leaves a
+    process's own frozen objects frozen."""
+    assert gc.get_freeze_count() == 0
+    save_rrd([rec.path], tmp_path / "a.rrd", ViewOptions(max_frames=3))
+    assert gc.get_freeze_count() == 0
+    gc.freeze()
+    try:
+        save_rrd([rec.path], tmp_path / "b.rrd", ViewOptions(max_frames=3))
+        assert gc.get_freeze_count() > 0  # (frozen objects may die meanwhile: not a count)
+    finally:
+        gc.unfreeze()
 
 
 def test_max_frames_start_end_topics(rec, tmp_path):
