@@ -26,7 +26,10 @@ from atn_data.view.png import decode_gray8, gray8_size
 
 HUMAN_COLOR = (230, 230, 230)
 MODEL_COLORS = ((255, 140, 0), (0, 190, 255), (220, 60, 200), (90, 220, 90))
-LABEL_THREADS = 2
+# One decode thread keeps up: a 160x320 label decodes in ~85 us of CPU, less than this thread
+# spends on a frame (~150 us); a second one only contended for the GIL (view_speed.py, 2 cores:
+# ~10% more CPU, no less wall).
+LABEL_THREADS = 1
 LABEL_BLOCK = 64  # labels decoded per pool task and sent per column: 3 MB at 160x320
 LABEL_BLOCKS_IN_FLIGHT = 3
 
@@ -133,7 +136,7 @@ class _RecordingLogger:
         self.max_step_ns = _max_step_ns(index.camera_times)
         self.frames = 0
         # PNG decoding is the one costly step; zlib, numpy and OpenCV release the GIL, so
-        # labels decode in blocks on a small pool while this thread reads on. A bounded number
+        # labels decode in blocks on another thread while this one reads on. A bounded number
         # of blocks in flight, logged in order.
         self.pool: ThreadPoolExecutor | None = None
         self.block: tuple[list[int], list[int | None], list[Image]] = ([], [], [])
