@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from schemas.constants import UDACITY_MAX_STEER_DEG
+
 WHEELBASE_M = 2.67  # comma's Acura ILX, also used for the Udacity car
-MAX_STEER_DEG = 25.0  # road-wheel limit of the Udacity simulator
+MAX_STEER_DEG = UDACITY_MAX_STEER_DEG  # road-wheel limit: the Udacity simulator's
 CAR_WIDTH_M = 1.8
 GRAVITY = 9.81
 

@@ -22,6 +22,13 @@ UNITY_MPH_PER_MPS = 2.23693629
 rounded as it writes it: recordings made to look like the simulator's use this one, not
 `MPH_PER_MPS`."""
 
+# -- steering ------------------------------------------------------------------------------
+
+UDACITY_MAX_STEER_DEG = 25.0
+"""Road-wheel degrees of the Udacity simulator's normalised steering 1.0 (its
+CarController.m_MaximumSteerAngle): its logs and its telemetry protocol scale by it, and the
+built-in simulator steers no further."""
+
 # -- steer ratios ----------------------------------------------------------------------------
 
 COMMA_STEER_RATIO = 15.3

@@ -45,11 +45,10 @@ from atn_data.layout import (
     RecordingWriter,
 )
 from atn_data.progress import Advance
-from schemas.constants import MPH_TO_MPS
+from schemas.constants import MPH_TO_MPS, UDACITY_MAX_STEER_DEG
 
 LOG_NAME = "driving_log.csv"
 SIDECAR_NAME = "ground_truth.csv"
-STEERING_SCALE_DEG = 25.0  # normalised +-1 is +-25 degrees of road-wheel angle
 IMAGE_NAME = re.compile(
     r"^(center|left|right)_(\d{4})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{2})_(\d{3})\.(jpg|png)$",
     re.IGNORECASE,
@@ -404,7 +403,7 @@ def _write_row(
         if label is not None:
             writer.image(LABELS, t, label, "png")
     if np.isfinite(row.steering):
-        writer.steering(t, row.steering * STEERING_SCALE_DEG, "road_wheel")
+        writer.steering(t, row.steering * UDACITY_MAX_STEER_DEG, "road_wheel")
     else:
         result.skipped["rows with NaN steering"] += 1
     writer.kinematics(

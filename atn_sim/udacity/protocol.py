@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from schemas.constants import MPH_TO_MPS
+from schemas.constants import MPH_TO_MPS, UDACITY_MAX_STEER_DEG
 
 DEFAULT_PORT = 4567
 URL_PATH = "/socket.io/?EIO=4&transport=websocket"
@@ -33,7 +33,7 @@ DEFAULT_URL = f"ws://127.0.0.1:{DEFAULT_PORT}{URL_PATH}"
 ENGINE_OPEN, ENGINE_CLOSE, ENGINE_PING, ENGINE_PONG, ENGINE_MESSAGE = "0", "1", "2", "3", "4"
 SOCKET_CONNECT, SOCKET_DISCONNECT, SOCKET_EVENT = "0", "1", "2"
 
-MAX_STEER_DEG = 25.0  # the simulator's CarController.m_MaximumSteerAngle: normalised 1.0
+MAX_STEER_DEG = UDACITY_MAX_STEER_DEG  # CarController.m_MaximumSteerAngle: normalised 1.0
 IMAGE_SHAPE = (160, 320, 3)
 TELEMETRY_FIELDS = ("steering_angle", "throttle", "speed", "image")
 # A 320x160 JPEG is 5-40 KB; anything far above is not a camera frame.
