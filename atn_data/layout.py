@@ -142,12 +142,25 @@ def _num_texts(values: Sequence[float | None] | np.ndarray | None, n: int) -> li
     return texts
 
 
-def steering_payloads(angles_deg, frame: str) -> list[bytes]:
-    """`RecordingWriter.steering` payloads of many rows at once (the same bytes)."""
+# The JSON payloads as templates of `_num` texts: the bytes json.dumps writes, for less than
+# json.dumps of a dict costs; one row (`RecordingWriter.steering` & co.) or a column at a time.
+_STEERING_JSON = '{{"angle_deg":{},"frame":"{}"}}'
+_KINEMATICS_JSON = (
+    '{{"speed_mps":{},"accel_mps2":{},"heading_deg":{},"curb_distance_m":{},"yaw_rate_dps":{}}}'
+)
+_CONTROLS_JSON = '{{"throttle":{},"brake":{}}}'
+
+
+def _check_frame(frame: str) -> None:
     if frame not in ("steering_wheel", "road_wheel"):
         raise ValueError(f"unknown steering frame {frame!r}")
-    tail = f',"frame":"{frame}"}}'
-    return [('{"angle_deg":' + a + tail).encode() for a in _num_texts(angles_deg, len(angles_deg))]
+
+
+def steering_payloads(angles_deg, frame: str) -> list[bytes]:
+    """`RecordingWriter.steering` payloads of many rows at once (the same bytes)."""
+    _check_frame(frame)
+    texts = _num_texts(angles_deg, len(angles_deg))
+    return [_STEERING_JSON.format(a, frame).encode() for a in texts]
 
 
 def kinematics_payloads(
@@ -168,19 +181,13 @@ def kinematics_payloads(
         _num_texts(yaw_rate_dps, n),
         strict=True,
     )
-    return [
-        (
-            f'{{"speed_mps":{s},"accel_mps2":{a},"heading_deg":{h},'
-            f'"curb_distance_m":{c},"yaw_rate_dps":{y}}}'
-        ).encode()
-        for s, a, h, c, y in cols
-    ]
+    return [_KINEMATICS_JSON.format(*row).encode() for row in cols]
 
 
 def controls_payloads(n: int, throttle=None, brake=None) -> list[bytes]:
     """`RecordingWriter.controls` payloads of `n` rows at once (the same bytes)."""
     cols = zip(_num_texts(throttle, n), _num_texts(brake, n), strict=True)
-    return [f'{{"throttle":{g},"brake":{b}}}'.encode() for g, b in cols]
+    return [_CONTROLS_JSON.format(g, b).encode() for g, b in cols]
 
 
 def encode_json(obj: dict[str, Any]) -> bytes:
@@ -616,14 +623,13 @@ class RecordingWriter:
         frame_id = topic.rsplit("/", 1)[-1]
         self.write_raw(topic, log_time_ns, encode_image(log_time_ns, data, fmt, frame_id))
 
-    # The three methods below format JSON with templates (same bytes as json.dumps), which
-    # costs less than json.dumps of a dict; at the Comma log's 100 Hz (15 messages a frame)
-    # `steering_payloads` & co. format a column at a time and `write_many` writes the batch.
+    # The three methods below write one row with the payload templates above; at the Comma
+    # log's 100 Hz (15 messages a frame) `steering_payloads` & co. format a column at a time
+    # and `write_many` writes the batch.
 
     def steering(self, log_time_ns: int, angle_deg: float | None, frame: str) -> None:
-        if frame not in ("steering_wheel", "road_wheel"):
-            raise ValueError(f"unknown steering frame {frame!r}")
-        payload = f'{{"angle_deg":{_num(angle_deg)},"frame":"{frame}"}}'
+        _check_frame(frame)
+        payload = _STEERING_JSON.format(_num(angle_deg), frame)
         self.write_raw(STEERING, log_time_ns, payload.encode())
 
     def kinematics(
@@ -636,15 +642,12 @@ class RecordingWriter:
         yaw_rate_dps: float | None = None,
     ) -> None:
         """Kinematics fields of the schema; any not given is null."""
-        payload = (
-            f'{{"speed_mps":{_num(speed_mps)},"accel_mps2":{_num(accel_mps2)},'
-            f'"heading_deg":{_num(heading_deg)},"curb_distance_m":{_num(curb_distance_m)},'
-            f'"yaw_rate_dps":{_num(yaw_rate_dps)}}}'
-        )
+        values = (speed_mps, accel_mps2, heading_deg, curb_distance_m, yaw_rate_dps)
+        payload = _KINEMATICS_JSON.format(*map(_num, values))
         self.write_raw(KINEMATICS, log_time_ns, payload.encode())
 
     def controls(self, log_time_ns: int, throttle: float | None, brake: float | None) -> None:
-        payload = f'{{"throttle":{_num(throttle)},"brake":{_num(brake)}}}'
+        payload = _CONTROLS_JSON.format(_num(throttle), _num(brake))
         self.write_raw(CONTROLS, log_time_ns, payload.encode())
 
     def model_steering(

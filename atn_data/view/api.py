@@ -11,7 +11,7 @@ from pathlib import Path
 
 from atn_data import layout
 from atn_data.errors import AtnDataError, NoUsableInputError
-from atn_data.progress import Progress
+from atn_data.progress import NO_PROGRESS, Progress
 from atn_data.reader import RecordingReader
 from atn_data.shard_set import ShardSet
 from atn_data.view import inputs
@@ -169,7 +169,7 @@ def view(
             raise errors[0]
         raise NoUsableInputError("no usable input among the paths: nothing to view", errors)
     session.send_blueprint(default_blueprint(clips, runs))
-    ctx = ViewContext(session.rec, options, progress)
+    ctx = ViewContext(session.rec, options, progress or NO_PROGRESS)
     summary = log_sources(ctx, sources, errors)
     summary.url = session.url
     return summary

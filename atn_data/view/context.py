@@ -14,7 +14,7 @@ import rerun as rr
 
 from atn_data.errors import AtnDataError
 from atn_data.layout import IMAGE_TOPICS, JSON_TOPICS
-from atn_data.progress import Advance, Progress
+from atn_data.progress import NO_PROGRESS, Advance, Progress
 from atn_data.view.columns import ColumnLogger
 
 KNOWN_TOPICS = (*IMAGE_TOPICS, *JSON_TOPICS)
@@ -100,7 +100,7 @@ class ViewContext:
 
     rec: rr.RecordingStream
     options: ViewOptions = field(default_factory=ViewOptions)
-    progress: Progress | None = None
+    progress: Progress = NO_PROGRESS
     logger: ColumnLogger = field(init=False)
     clips: dict[str, ClipIndex] = field(default_factory=dict)
     _static: set[str] = field(default_factory=set)
@@ -117,7 +117,5 @@ class ViewContext:
 
     def advance(self, description: str, total: int) -> Advance:
         """Start showing a piece of work; what to call as it gets done."""
-        if self.progress is None:
-            return lambda _n: None
         self.progress.start(description, total)
         return self.progress.advance
