@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import struct
-import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -24,6 +23,7 @@ from mcap.opcode import Opcode
 from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
+from zlib_ng import zlib_ng  # the same CRC-32 as zlib's, ~6x faster (SIMD)
 
 import schemas
 from atn_data.safe_write import (
@@ -337,7 +337,7 @@ class _ChunkAccess:
             return
         self.stats.chunk_count += 1
         size = len(data)
-        crc = zlib.crc32(data) if self.crcs else 0
+        crc = zlib_ng.crc32(data) if self.crcs else 0
         self.flush()
         start = self.stream.tell()
         header = _CHUNK_HEADER.pack(

@@ -2,21 +2,22 @@
 labels as OpenCV writes them (every row "None" or "Sub" filtered, no ancillary chunks).
 
 `cv2.imdecode` spends about three times zlib's inflate on such a 160x320 label (libpng's
-per-row unfiltering and set-up). Here the IDAT stream is inflated raw, without zlib's Adler-32
-pass over the output (as costly as the inflate itself at this size; the chunk CRCs, checked
-first, already cover every compressed byte), and "Sub" is undone through OpenCV's integral
-image: a row's running sum is the difference of two rows of the 2-D one, and mod 256 only the
-low byte of each sum matters. Same pixels, under a third of cv2.imdecode's CPU. Anything else
+per-row unfiltering and set-up). Here the IDAT stream is inflated raw by zlib-ng (zlib's API,
+its SIMD inflate about twice as fast as zlib's here), without zlib's Adler-32 pass over the
+output (as costly as the inflate itself at this size; the chunk CRCs, checked first, already
+cover every compressed byte), and "Sub" is undone through OpenCV's integral image: a row's
+running sum is the difference of two rows of the 2-D one, and mod 256 only the low byte of
+each sum matters. Same pixels, for about a quarter of cv2.imdecode's CPU. Anything else
 returns None, and the caller decodes with OpenCV as before.
 """
 
 from __future__ import annotations
 
 import struct
-import zlib
 
 import cv2
 import numpy as np
+from zlib_ng import zlib_ng as zlib
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _IHDR_GRAY8 = (8, 0, 0, 0, 0)  # bit depth, colour type, compression, filter, interlace
@@ -116,17 +117,12 @@ def _inflate(payload: bytes) -> bytes | None:
 def _undo_sub(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
     """PNG's "Sub" filter undone into `out`: the running sum (mod 256) along each row. From
     OpenCV's integral image S (int32, one row and column of zeros in front), row y's running
-    sum is S[y + 1, 1:] - S[y, 1:]; mod 256 that is the difference of the sums' low bytes,
-    which `extractChannel` takes out as uint8 (little-endian: channel 0 of the int32 seen as 4
-    bytes)."""
+    sum is S[y + 1, 1:] - S[y, 1:]; mod 256 that is the difference of the sums' low bytes
+    (numpy's int32 -> uint8 cast keeps the low byte: C's conversion to an unsigned type)."""
     h, w = rows.shape
-    if h * w > _MAX_INTEGRAL_PIXELS or not _LITTLE_ENDIAN:
+    if h * w > _MAX_INTEGRAL_PIXELS:
         np.cumsum(np.ascontiguousarray(rows.T), axis=0, dtype=np.uint8, out=out.T)
         return out
-    sums = cv2.integral(rows, sdepth=cv2.CV_32S)
-    low = cv2.extractChannel(sums.view(np.uint8).reshape(h + 1, w + 1, 4), 0)
+    low = cv2.integral(rows, sdepth=cv2.CV_32S).astype(np.uint8)
     np.subtract(low[1:, 1:], low[:-1, 1:], out=out)
     return out
-
-
-_LITTLE_ENDIAN = np.little_endian
