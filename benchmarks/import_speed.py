@@ -83,6 +83,9 @@ import os, resource
 def cpu_s():
     s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+def sys_s():
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_stime + c.ru_stime
 def children_left():
     while True:
         try:
@@ -100,7 +103,7 @@ import sys, time, h5py, cv2, json
 sys.path.insert(0, sys.argv[2])
 from memory import peak_rss_mb
 path = sys.argv[1]
-c = cpu_s(); t = time.perf_counter(); n = 0
+c = cpu_s(); k = sys_s(); t = time.perf_counter(); n = 0
 with h5py.File(path, "r") as f:
     X = f["X"]
     for a in range(0, X.shape[0], 128):
@@ -108,8 +111,8 @@ with h5py.File(path, "r") as f:
             bgr = cv2.merge((img[2], img[1], img[0]))  # the fastest CHW RGB -> HWC BGR
             ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]); n += 1
 seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
-print(json.dumps({"frames": n, "seconds": seconds, "rss_mb": peak_rss_mb(),
-                  "section_cpu_s": section_cpu, "children_left": left}))
+print(json.dumps({"frames": n, "seconds": seconds, "rss_mb": peak_rss_mb(), "section_cpu_s":
+                  section_cpu, "section_sys_s": sys_s() - k, "children_left": left}))
 """
 )
 
@@ -122,12 +125,34 @@ sys.path.insert(0, sys.argv[3])
 from memory import peak_rss_mb
 from atn_data.importers import ImportOptions, discover, run_job
 (job,) = discover(Path(sys.argv[1]))
-c = cpu_s(); t = time.perf_counter()
+c = cpu_s(); k = sys_s(); t = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
 seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
 workers_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # forked, no exec
 print(json.dumps({"frames": r.frames, "seconds": seconds, "rss_mb": peak_rss_mb(),
-                  "workers_mb": workers_mb, "section_cpu_s": section_cpu, "children_left": left}))
+                  "workers_mb": workers_mb, "section_cpu_s": section_cpu,
+                  "section_sys_s": sys_s() - k, "children_left": left}))
+"""
+)
+
+# Not part of the floor: writing the import's output, as many bytes in 4 MiB writes to a new
+# file and an fsync, so that the kernel's share of the import's CPU (page cache, writeback;
+# on a VM whose new guest pages fault on the host, about ten times a bare machine's) can be
+# told apart from the import's own. Each round writes its own file, kept to the end: pages
+# freed just before a write are reused warm, which would flatter whichever side came next.
+WRITE = (
+    SECTION_CPU
+    + """
+import sys, time, json
+path, size = sys.argv[1], int(sys.argv[2]); block = bytes(range(256)) * 16384
+c = cpu_s(); k = sys_s(); t = time.perf_counter()
+with open(path, "wb", buffering=0) as f:
+    for a in range(0, size, len(block)):
+        f.write(block[: min(len(block), size - a)])
+    os.fsync(f.fileno())
+seconds = time.perf_counter() - t; section_cpu = cpu_s() - c
+print(json.dumps({"seconds": seconds, "rss_mb": 0, "section_cpu_s": section_cpu,
+                  "section_sys_s": sys_s() - k, "children_left": False}))
 """
 )
 
@@ -149,7 +174,7 @@ def _run_measured(code: str, *args: str) -> dict:
 def _median_run(runs: list[dict]) -> dict:
     """One side's runs as one: median times and CPU, the highest peak RSS."""
     out = dict(runs[0])
-    for key in ("seconds", "section_cpu_s", "cpu_s"):
+    for key in ("seconds", "section_cpu_s", "section_sys_s", "cpu_s"):
         out[key] = statistics.median(r[key] for r in runs)
     for key in ("peak_rss_mb", "workers_mb"):
         if key in out:
@@ -172,13 +197,18 @@ def main() -> None:
         short_clip = make_clip(tmp / "short", args.frames // 2)
         os.sync()  # the clips' pages written back now, not by the kernel while either side runs
         cam = next((long_clip / "camera").glob("*.h5"))
-        floors, imports = [], []
-        for _ in range(args.repeat):
+        floors, imports, writes = [], [], []
+        size = 0
+        for k in range(args.repeat):
             floors.append(_run_measured(FLOOR, str(cam), HERE))
+            if size:
+                writes.append(_run_measured(WRITE, str(tmp / f"write{k}.bin"), str(size)))
             imports.append(_run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE))
+            size = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap"))
+        writes.append(_run_measured(WRITE, str(tmp / "write.bin"), str(size)))
         short = _run_measured(IMPORT, str(short_clip), str(tmp / "out_short"), HERE)
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
-    floor, imp = _median_run(floors), _median_run(imports)
+    floor, imp, write = _median_run(floors), _median_run(imports), _median_run(writes)
     round_ratios = sorted(
         (i["section_cpu_s"] / i["frames"]) / (f["section_cpu_s"] / f["frames"])
         for f, i in zip(floors, imports, strict=True)
@@ -207,12 +237,21 @@ def main() -> None:
         if side["children_left"]:
             raise SystemExit(f"{name}: a child still ran after the timed section, CPU uncounted")
     sec_floor, sec_import = (r["section_cpu_s"] / r["frames"] * 1e6 for r in (floor, imp))
+    sys_floor, sys_import = (r["section_sys_s"] / r["frames"] * 1e6 for r in (floor, imp))
+    write_us = write["section_cpu_s"] / imp["frames"] * 1e6
     all_floor, all_import = (r["cpu_s"] / r["frames"] * 1e6 for r in (floor, imp))
     print(
         f"CPU time per frame over the timed section (the one the wall clock times: after each "
         f"child's imports, up to the end of its work; the import's 2 encode workers included, "
         f"joined when run_job returns): floor {sec_floor:.0f} us, import {sec_import:.0f} us "
-        "(the import also hashes its sources and writes 15 log messages per frame)"
+        "(the import also hashes its sources and writes 15 log messages per frame); of it "
+        f"in the kernel: floor {sys_floor:.0f} us, import {sys_import:.0f} us"
+    )
+    print(
+        f"writing the output's {out_mb:.0f} MB to a new file and fsync (not in the floor): "
+        f"{write_us:.0f} us of CPU per frame, {1e6 * write['section_sys_s'] / imp['frames']:.0f}"
+        f" us of it in the kernel; import/(floor + that write) = "
+        f"{sec_import / (sec_floor + write_us):.2f}x (for comparison only, not the target)"
     )
     print(
         f"CPU time per frame of the whole process (wait4, interpreter start-up and imports "
