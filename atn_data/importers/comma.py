@@ -1,6 +1,7 @@
 """Comma.ai research dataset (2016) clips: `camera/<clip>.h5` + `log/<clip>.h5` to MCAP.
 
-Quirks handled (FORMATS.md): `X` is 40k-100k frames and is read in slices, never whole;
+Quirks handled (FORMATS.md): `X` is 40k-100k frames and is read a block at a time (mapped
+where it is stored contiguous, else in h5py slices), never whole;
 `cam1_ptr` is a float frame index and a frame's time is that of the first log row pointing at
 it; steering is fixed point (raw / 10 = degrees at the steering wheel); every log signal is on
 one 100 Hz time base; clips lack some keys (null fields, not failures).
@@ -362,42 +363,103 @@ def _write_block(
 
 _ROW_TOPICS = [CAMERA_FRONT, STEERING, KINEMATICS, CONTROLS]  # a row's messages, in order
 
-_worker_files: dict[str, h5py.File] = {}
+
+class _CameraFile:
+    """A worker's open camera file. `X` as HDF5 stores it in a Comma clip (one contiguous,
+    unfiltered block of uint8 frames) is read through a memory map of each block's frames:
+    the pixels straight from the page cache, where h5py's read copies every frame into a new
+    array first (about as much CPU again as merging its planes, and most of it in the
+    kernel). Any other layout, or a block the file is too short to hold, is read with h5py."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.h5 = h5py.File(path, "r")
+        self.X = self.h5["X"]
+        self._offset = _contiguous_offset(self.X, path)
+
+    def mapped(self, lo: int, hi: int) -> np.ndarray | None:
+        """Frames lo..hi as an (n, 3, H, W) array over a map of the file (unmapped when the
+        array and every view of it are gone), or None where X is to be read with h5py."""
+        if self._offset is None:
+            return None
+        frame_bytes = int(np.prod(self.X.shape[1:]))
+        start = self._offset + lo * frame_bytes
+        aligned = start - start % mmap.ALLOCATIONGRANULARITY
+        length = start - aligned + (hi - lo) * frame_bytes
+        with open(self.path, "rb") as f:
+            window = mmap.mmap(f.fileno(), length, access=mmap.ACCESS_READ, offset=aligned)
+        window.madvise(mmap.MADV_SEQUENTIAL)
+        block = np.frombuffer(window, np.uint8, (hi - lo) * frame_bytes, start - aligned)
+        return block.reshape(hi - lo, *self.X.shape[1:])
+
+    def close(self) -> None:
+        self.h5.close()
+
+
+def _contiguous_offset(X: h5py.Dataset, path: Path) -> int | None:
+    """Where X's frames start in the file, when they lie there as one contiguous, unfiltered
+    block that the file holds whole (a truncated file is left to h5py, which names it)."""
+    plist = X.id.get_create_plist()
+    layout_ok = plist.get_layout() == h5py.h5d.CONTIGUOUS
+    if not layout_ok or plist.get_nfilters() or plist.get_external_count():
+        return None
+    offset, size = X.id.get_offset(), X.id.get_storage_size()
+    if offset is None or size != X.size * X.dtype.itemsize:
+        return None
+    return offset if offset + size <= path.stat().st_size else None
+
+
+_worker_files: dict[str, _CameraFile] = {}
 
 
 def encode_frames(
     cam_path: str, indices: list[int], options: ImportOptions, ticket: tuple[str, int] | None = None
 ) -> list[int | bytes]:
-    """In a worker process: read frames `indices` (increasing) from X in slices and encode
-    each once. The camera file stays open in the worker between calls. With the ticket of
-    memory this worker inherited (`_Slots`), frames are written one after another into its
-    slot and returned as lengths; otherwise (or past the slot's end) as bytes."""
-    path = Path(cam_path)
+    """In a worker process: read frames `indices` (increasing) from X and encode each once.
+    The camera file stays open in the worker between calls. With the ticket of memory this
+    worker inherited (`_Slots`), frames are written one after another into its slot and
+    returned as lengths; otherwise (or past the slot's end) as bytes."""
     if cam_path not in _worker_files:
+        for camera in _worker_files.values():
+            camera.close()
         _worker_files.clear()
-        _worker_files[cam_path] = h5py.File(path, "r")
-    X = _worker_files[cam_path]["X"]
+        _worker_files[cam_path] = _CameraFile(Path(cam_path))
+    camera = _worker_files[cam_path]
     memory, pos, end = None, 0, 0  # no slot: every frame comes back as bytes
     if ticket is not None and _inherited is not None and _inherited[0] == ticket[0]:
         memory, pos = _inherited[1], ticket[1] * SLOT_BYTES
         end = pos + SLOT_BYTES
     out: list[int | bytes] = []
+    for frame in _frames(camera, indices):
+        data = encode_planes(frame, options)
+        if memory is not None and pos + len(data) <= end:
+            memory[pos : pos + len(data)] = data
+            pos += len(data)
+            out.append(len(data))
+        else:
+            out.append(data)
+    return out
+
+
+def _frames(camera: _CameraFile, indices: list[int]) -> Iterator[np.ndarray]:
+    """Frames `indices` (increasing) of X: from one map of the block, or read in slices with
+    h5py. No read goes past the block's last frame."""
+    if not indices:
+        return
+    X, last = camera.X, indices[-1] + 1
+    block = camera.mapped(indices[0], last)
+    if block is not None:
+        for index in indices:
+            yield block[index - indices[0]]
+        return
     i = 0
-    last = indices[-1] + 1 if indices else 0  # no slice reads past the block's last frame
     while i < len(indices):
         lo = indices[i]
         hi = min(lo + FRAME_SLICE, X.shape[0], last)
-        chunk = _read(X, lo, hi, path)
+        chunk = _read(X, lo, hi, camera.path)
         while i < len(indices) and indices[i] < hi:
-            data = encode_planes(chunk[indices[i] - lo], options)
-            if memory is not None and pos + len(data) <= end:
-                memory[pos : pos + len(data)] = data
-                pos += len(data)
-                out.append(len(data))
-            else:
-                out.append(data)
+            yield chunk[indices[i] - lo]
             i += 1
-    return out
 
 
 def _column(log: dict[str, np.ndarray], key: str) -> np.ndarray | None:

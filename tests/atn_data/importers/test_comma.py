@@ -131,8 +131,9 @@ def test_nan_steering_rows_are_skipped_and_counted(tmp_path):
     assert len(_messages(result.output, STEERING)) == 47
 
 
-def test_not_hdf5_and_truncated_files_are_named(tmp_path):
-    cam, log = write_comma_clip(tmp_path / "src", frames=8)
+@pytest.mark.parametrize("x_chunks", [(1, 3, 160, 320), None])
+def test_not_hdf5_and_truncated_files_are_named(tmp_path, x_chunks):
+    cam, log = write_comma_clip(tmp_path / "src", frames=8, x_chunks=x_chunks)
     (job,) = discover(tmp_path / "src")
     data = cam.read_bytes()
     cam.write_bytes(data[: len(data) // 2])
@@ -189,3 +190,36 @@ def test_a_worker_without_the_shared_memory_returns_bytes(clip):
         frames = comma.encode_frames(cam, [0, 2, 3], ImportOptions(), ticket)
         assert len(frames) == 3 and all(isinstance(f, bytes) for f in frames)
     comma._worker_files.clear()
+
+
+def test_contiguous_and_chunked_x_import_to_the_same_messages(clip, imported, tmp_path):
+    """X stored contiguous is read through a memory map, chunked X with h5py: the same
+    frames, rows and times either way."""
+    write_comma_clip(tmp_path / "src", frames=30, x_chunks=None)
+    (job,) = discover(tmp_path / "src")
+    mapped = run_job(job, tmp_path / "out", ImportOptions()).output
+    for topic in (CAMERA_FRONT, STEERING, KINEMATICS, CONTROLS):
+        got = [(m.log_time_ns, m.value) for m in _messages(mapped, topic)]
+        assert got == [(m.log_time_ns, m.value) for m in _messages(imported.output, topic)]
+
+
+def test_only_whole_contiguous_unfiltered_x_is_mapped(tmp_path):
+    from atn_data.importers import comma
+
+    cam, _ = write_comma_clip(tmp_path / "contiguous", frames=6, x_chunks=None)
+    camera = comma._CameraFile(cam)
+    try:
+        block = camera.mapped(2, 5)
+        np.testing.assert_array_equal(block, camera.X[2:5])
+        assert not block.flags.writeable
+    finally:
+        del block
+        camera.close()
+    chunked, _ = write_comma_clip(tmp_path / "chunked", frames=6)
+    gz = tmp_path / "gzip.h5"
+    with h5py.File(gz, "w") as f:
+        f.create_dataset("X", data=np.zeros((4, 3, 160, 320), np.uint8), compression="gzip")
+    for path in (chunked, gz):
+        camera = comma._CameraFile(path)
+        assert camera.mapped(0, 2) is None
+        camera.close()
