@@ -99,17 +99,30 @@ def children_left():
 FLOOR = (
     SECTION_CPU
     + """
-import sys, time, h5py, cv2, json
+import sys, time, h5py, cv2, json, mmap
+import numpy as np
 sys.path.insert(0, sys.argv[2])
 from memory import peak_rss_mb
-path = sys.argv[1]
-c = cpu_s(); k = sys_s(); t = time.perf_counter(); n = 0
-with h5py.File(path, "r") as f:
-    X = f["X"]
+path, mapped = sys.argv[1], sys.argv[3] == "mapped"
+def slices(f, X):  # X 128 frames at a time: read by h5py, or views of a map of the file
     for a in range(0, X.shape[0], 128):
-        for img in X[a:a + 128]:
+        b = min(a + 128, X.shape[0])
+        if not mapped:
+            yield X[a:b]
+            continue
+        size = X[0].nbytes
+        start = X.id.get_offset() + a * size
+        lo = start - start % mmap.ALLOCATIONGRANULARITY
+        m = mmap.mmap(f.fileno(), start - lo + (b - a) * size, access=mmap.ACCESS_READ, offset=lo)
+        yield np.frombuffer(m, np.uint8, (b - a) * size, start - lo).reshape(b - a, *X.shape[1:])
+c = cpu_s(); k = sys_s(); t = time.perf_counter(); n = 0
+with h5py.File(path, "r") as h5, open(path, "rb") as f:
+    X = h5["X"]
+    for chunk in slices(f, X):
+        for img in chunk:
             bgr = cv2.merge((img[2], img[1], img[0]))  # the fastest CHW RGB -> HWC BGR
             ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]); n += 1
+        del img, chunk
 seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
 print(json.dumps({"frames": n, "seconds": seconds, "rss_mb": peak_rss_mb(), "section_cpu_s":
                   section_cpu, "section_sys_s": sys_s() - k, "children_left": left}))
@@ -197,10 +210,11 @@ def main() -> None:
         short_clip = make_clip(tmp / "short", args.frames // 2)
         os.sync()  # the clips' pages written back now, not by the kernel while either side runs
         cam = next((long_clip / "camera").glob("*.h5"))
-        floors, imports, writes = [], [], []
+        floors, mapped_floors, imports, writes = [], [], [], []
         size = 0
         for k in range(args.repeat):
-            floors.append(_run_measured(FLOOR, str(cam), HERE))
+            floors.append(_run_measured(FLOOR, str(cam), HERE, "h5py"))
+            mapped_floors.append(_run_measured(FLOOR, str(cam), HERE, "mapped"))
             if size:
                 writes.append(_run_measured(WRITE, str(tmp / f"write{k}.bin"), str(size)))
             imports.append(_run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE))
@@ -209,6 +223,7 @@ def main() -> None:
         short = _run_measured(IMPORT, str(short_clip), str(tmp / "out_short"), HERE)
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
     floor, imp, write = _median_run(floors), _median_run(imports), _median_run(writes)
+    mapped_floor = _median_run(mapped_floors)
     round_ratios = sorted(
         (i["section_cpu_s"] / i["frames"]) / (f["section_cpu_s"] / f["frames"])
         for f, i in zip(floors, imports, strict=True)
@@ -252,6 +267,12 @@ def main() -> None:
         f"{write_us:.0f} us of CPU per frame, {1e6 * write['section_sys_s'] / imp['frames']:.0f}"
         f" us of it in the kernel; import/(floor + that write) = "
         f"{sec_import / (sec_floor + write_us):.2f}x (for comparison only, not the target)"
+    )
+    mapped_us = mapped_floor["section_cpu_s"] / mapped_floor["frames"] * 1e6
+    print(
+        f"floor with X read through a memory map, as the import's workers read it, instead of "
+        f"h5py: {mapped_us:.0f} us of CPU per frame; import/that = {sec_import / mapped_us:.2f}x"
+        " (for comparison only, not the target)"
     )
     print(
         f"CPU time per frame of the whole process (wait4, interpreter start-up and imports "
