@@ -35,6 +35,10 @@ class TruncatedFileError(BadInputError):
     """The file ends before its own structure says it should."""
 
 
+class ChangedSourceError(BadInputError):
+    """A source file changed (cut short, rewritten) while it was being read."""
+
+
 class MissingSignalError(BadInputError):
     """A required dataset, column or channel is absent."""
 

@@ -14,6 +14,7 @@ import os
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import compress
@@ -25,6 +26,7 @@ import numpy as np
 from atn_data.errors import (
     BadFieldError,
     BadInputError,
+    ChangedSourceError,
     MissingSignalError,
     NotHDF5Error,
     TruncatedFileError,
@@ -35,6 +37,7 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
+    SourceWatch,
     check_source,
     encode_planes,
     make_provenance,
@@ -75,6 +78,15 @@ MAX_FRAME_INDEX = 2.0**53  # cam1_ptr beyond this cannot be an index (and overfl
 
 @contextmanager
 def open_h5(path: Path) -> Iterator[h5py.File]:
+    """`h5_file`, closed when the block ends."""
+    f = h5_file(path)
+    try:
+        yield f
+    finally:
+        f.close()
+
+
+def h5_file(path: Path) -> h5py.File:
     """Open an HDF5 file read-only, naming the file in the error when it is not one (or is a
     FIFO or device, which would hang or never end)."""
     try:
@@ -84,7 +96,7 @@ def open_h5(path: Path) -> Iterator[h5py.File]:
     except BadInputError as exc:
         raise NotHDF5Error(path, "file not found") from exc
     try:
-        f = h5py.File(path, "r")
+        return h5py.File(path, "r")
     except FileNotFoundError as exc:
         raise NotHDF5Error(path, "file not found") from exc
     except OSError as exc:
@@ -92,10 +104,6 @@ def open_h5(path: Path) -> Iterator[h5py.File]:
         if "truncated" in text:
             raise TruncatedFileError(path, "truncated HDF5 file") from exc
         raise NotHDF5Error(path, "not an HDF5 file") from exc
-    try:
-        yield f
-    finally:
-        f.close()
 
 
 def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
@@ -137,6 +145,7 @@ class _Clip:
 
     def __init__(self, cam: h5py.File, log: h5py.File, job: ImportJob) -> None:
         self.cam_path, self.log_path = job.sources["camera"], job.sources["log"]
+        self.watch = SourceWatch([self.cam_path, self.log_path])
         self.X = _dataset(cam, "X", self.cam_path)
         if self.X.ndim != 4 or self.X.shape[1] != 3 or self.X.dtype != np.uint8:
             raise MissingSignalError(
@@ -183,7 +192,7 @@ def import_comma(
                 result.skipped[why] = 1
             hashes = BackgroundHash([clip.cam_path, clip.log_path], levels=2)
             with RecordingWriter(out_path) as writer:
-                frame_times = _write_blocks(clip, pool, slots, writer, options, result, progress)
+                frame_times = _write_watched(clip, pool, slots, writer, options, result, progress)
                 missing = clip.X.shape[0] - len(frame_times)
                 if missing > 0:
                     result.skipped["camera frames no log row points at"] = missing
@@ -193,6 +202,18 @@ def import_comma(
     result.frames = len(frame_times)
     result.skipped = +result.skipped  # drop zero counts
     return result
+
+
+def _write_watched(clip: _Clip, *args) -> list[int]:
+    """`_write_blocks`, then a check that neither source changed meanwhile; a worker's death is
+    put down to the camera file where it changed (cut short under a worker's map: SIGBUS)."""
+    try:
+        frame_times = _write_blocks(clip, *args)
+    except (BrokenProcessPool, ChangedSourceError):
+        clip.watch.check()  # the same words for every way a worker found it out
+        raise
+    clip.watch.check()
+    return frame_times
 
 
 def _write_blocks(clip, pool, slots, writer, options, result, progress) -> list[int]:
@@ -373,7 +394,7 @@ class _CameraFile:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.h5 = h5py.File(path, "r")
+        self.h5 = h5_file(path)
         self.X = self.h5["X"]
         self._offset = _contiguous_offset(self.X, path)
 
@@ -387,6 +408,8 @@ class _CameraFile:
         aligned = start - start % mmap.ALLOCATIONGRANULARITY
         length = start - aligned + (hi - lo) * frame_bytes
         with open(self.path, "rb") as f:
+            if os.fstat(f.fileno()).st_size < aligned + length:  # cut short since it was opened
+                raise ChangedSourceError(self.path, "cut short while it was imported")
             window = mmap.mmap(f.fileno(), length, access=mmap.ACCESS_READ, offset=aligned)
         window.madvise(mmap.MADV_SEQUENTIAL)
         block = np.frombuffer(window, np.uint8, (hi - lo) * frame_bytes, start - aligned)

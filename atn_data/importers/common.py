@@ -3,7 +3,6 @@ that an output is already complete and current."""
 
 from __future__ import annotations
 
-import mmap
 import os
 import stat
 import threading
@@ -17,7 +16,7 @@ import cv2
 import numpy as np
 
 from atn_data import __version__
-from atn_data.errors import AtnDataError, BadInputError, UnsafePathError
+from atn_data.errors import AtnDataError, BadInputError, ChangedSourceError, UnsafePathError
 from atn_data.import_options import DONKEY_MAX_ANGLE_DEG as DONKEY_MAX_ANGLE_DEG
 from atn_data.import_options import ImportOptions as ImportOptions
 from atn_data.layout import HASH_ALGORITHM, Provenance
@@ -28,8 +27,8 @@ from atn_data.reader import RecordingReader
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
 # A driving log or sidecar: one row per frame, ~200 bytes a row; a week of 15 Hz rows.
 MAX_TABLE_BYTES = 2 * 1024 * 1024 * 1024
-# How much of a source file `hash_file` maps at once (a multiple of mmap.ALLOCATIONGRANULARITY).
-HASH_WINDOW = 8 * 1024 * 1024
+# How much of a source file `hash_file` reads at once: a buffer that stays in the L2 cache.
+HASH_BLOCK = 1024 * 1024
 
 
 @dataclass
@@ -70,21 +69,46 @@ class ImportResult:
 
 def hash_file(path: Path, root: Path | None = None) -> str:
     """BLAKE3 (`HASH_ALGORITHM`, the provenance's digest of a source file), opened through
-    `open_source` (no FIFO, device, or link out of `root`). The file is mapped a window at a
-    time and hashed where the page cache holds it: no copy into a buffer (on a camera file the
-    copy costs half as much as the hash) and a bounded resident size."""
+    `open_source` (no FIFO, device, or link out of `root`). Read a block at a time into one
+    buffer, not mapped: a mapped file that shrinks while it is hashed kills the process with
+    SIGBUS, where a read just ends early (and the import's own check then names the file)."""
     h = blake3.blake3()
     fd = open_source(path, root)
     try:
-        size = os.fstat(fd).st_size
-        for offset in range(0, size, HASH_WINDOW):
-            length = min(HASH_WINDOW, size - offset)
-            with mmap.mmap(fd, length, access=mmap.ACCESS_READ, offset=offset) as window:
-                window.madvise(mmap.MADV_SEQUENTIAL)
-                h.update(window)
+        buffer = bytearray(max(1, min(HASH_BLOCK, os.fstat(fd).st_size)))
+        view = memoryview(buffer)
+        while n := os.readv(fd, [buffer]):
+            h.update(view[:n])
     finally:
         os.close(fd)
     return h.hexdigest()
+
+
+class SourceWatch:
+    """Source files' size and modification time when an import opened them, to be checked
+    before its output is kept: a source cut short or rewritten meanwhile would give frames
+    from two files, or from past its end (h5py reads zeros there without a word)."""
+
+    def __init__(self, paths: list[Path]) -> None:
+        self._states = {p: _state(p) for p in paths}
+
+    def check(self) -> None:
+        """ChangedSourceError naming the first source that changed since; None if none did."""
+        for path, (size, mtime_ns) in self._states.items():
+            try:
+                now_size, now_mtime_ns = _state(path)
+            except FileNotFoundError:
+                raise ChangedSourceError(path, "removed while it was imported") from None
+            if now_size != size:
+                why = f"changed while it was imported ({size} bytes, now {now_size})"
+                raise ChangedSourceError(path, why)
+            if now_mtime_ns != mtime_ns:
+                raise ChangedSourceError(path, "rewritten while it was imported")
+
+
+def _state(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_size, st.st_mtime_ns
 
 
 class BackgroundHash:

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import os
+
 import h5py
 import numpy as np
 import pytest
 
-from atn_data.errors import MissingSignalError, NotHDF5Error, TruncatedFileError
+from atn_data.errors import (
+    ChangedSourceError,
+    MissingSignalError,
+    NotHDF5Error,
+    TruncatedFileError,
+)
 from atn_data.importers import ImportOptions, discover, run_job
 from atn_data.layout import CAMERA_FRONT, CONTROLS, KINEMATICS, STEERING
 from atn_data.reader import RecordingReader
@@ -223,3 +230,45 @@ def test_only_whole_contiguous_unfiltered_x_is_mapped(tmp_path):
         camera = comma._CameraFile(path)
         assert camera.mapped(0, 2) is None
         camera.close()
+
+
+@pytest.mark.parametrize("x_chunks", [(1, 3, 160, 320), None])
+def test_a_camera_file_cut_short_during_the_import_is_named(tmp_path, monkeypatch, x_chunks):
+    """Mapped (a worker dies of SIGBUS) or read with h5py (which reads zeros past the end):
+    one error naming the file, and no output."""
+    from atn_data.importers import comma
+
+    cam, _ = write_comma_clip(tmp_path / "src", frames=12, x_chunks=x_chunks)
+    monkeypatch.setattr(comma, "LOG_BLOCK_ROWS", 10)  # 2 frames a block
+    write_block = comma._write_block
+    calls = []
+
+    def cut_short(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            os.truncate(cam, cam.stat().st_size // 3)
+        return write_block(*args, **kwargs)
+
+    monkeypatch.setattr(comma, "_write_block", cut_short)
+    (job,) = discover(tmp_path / "src")
+    with pytest.raises(ChangedSourceError, match="changed while it was imported") as info:
+        run_job(job, tmp_path / "out", ImportOptions())
+    assert info.value.path == cam
+    assert not list((tmp_path / "out").iterdir())
+
+
+def test_source_watch_names_a_source_rewritten_or_removed(tmp_path):
+    from atn_data.importers.common import SourceWatch
+
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    a.write_bytes(b"x" * 10)
+    b.write_bytes(b"y" * 10)
+    SourceWatch([a, b]).check()
+    watch = SourceWatch([a, b])
+    os.utime(b, ns=(1, 1))
+    with pytest.raises(ChangedSourceError, match="rewritten") as info:
+        watch.check()
+    assert info.value.path == b
+    b.unlink()
+    with pytest.raises(ChangedSourceError, match="removed"):
+        watch.check()
