@@ -33,7 +33,6 @@ from atn_data.errors import (
     UnsafePathError,
 )
 from atn_data.importers.common import (
-    BackgroundHash,
     ImportJob,
     ImportOptions,
     ImportResult,
@@ -41,6 +40,7 @@ from atn_data.importers.common import (
     check_source,
     encode_planes,
     make_provenance,
+    source_file_entries,
 )
 from atn_data.layout import (
     CAMERA_FRONT,
@@ -190,13 +190,14 @@ def import_comma(
             if clip.short_keys:
                 why = f"log rows beyond the shortest signal ({', '.join(clip.short_keys)})"
                 result.skipped[why] = 1
-            hashes = BackgroundHash([clip.cam_path, clip.log_path], levels=2)
+            # hashed mapped in a worker, where a source cut short under the map is survivable
+            hashes = pool.submit(source_file_entries, [clip.cam_path, clip.log_path], 2, True)
             with RecordingWriter(out_path) as writer:
                 frame_times = _write_watched(clip, pool, slots, writer, options, result, progress)
                 missing = clip.X.shape[0] - len(frame_times)
                 if missing > 0:
                     result.skipped["camera frames no log row points at"] = missing
-                prov = _provenance(job, clip, options, hashes.result(), frame_times)
+                prov = _provenance(job, clip, options, _watched(clip, hashes), frame_times)
                 writer.add_provenance(prov)
                 result.messages = sum(writer.counts.values())
     result.frames = len(frame_times)
@@ -204,13 +205,22 @@ def import_comma(
     return result
 
 
+def _watched(clip: _Clip, future: Future):
+    """A worker's result; its death put down to a source that changed, as `_write_watched`."""
+    try:
+        return future.result()
+    except (BrokenProcessPool, BadInputError):
+        clip.watch.check()
+        raise
+
+
 def _write_watched(clip: _Clip, *args) -> list[int]:
     """`_write_blocks`, then a check that neither source changed meanwhile; a worker's death is
     put down to the camera file where it changed (cut short under a worker's map: SIGBUS)."""
     try:
         frame_times = _write_blocks(clip, *args)
-    except (BrokenProcessPool, ChangedSourceError):
-        clip.watch.check()  # the same words for every way a worker found it out
+    except (BrokenProcessPool, BadInputError):
+        clip.watch.check()  # a changed source is named as such, however a worker found it out
         raise
     clip.watch.check()
     return frame_times

@@ -3,6 +3,7 @@ that an output is already complete and current."""
 
 from __future__ import annotations
 
+import mmap
 import os
 import stat
 import threading
@@ -27,8 +28,10 @@ from atn_data.reader import RecordingReader
 MAX_IMAGE_BYTES = 64 * 1024 * 1024
 # A driving log or sidecar: one row per frame, ~200 bytes a row; a week of 15 Hz rows.
 MAX_TABLE_BYTES = 2 * 1024 * 1024 * 1024
-# How much of a source file `hash_file` reads at once: a buffer that stays in the L2 cache.
+# How much of a source file `hash_file` reads at once (a buffer that stays in the L2 cache),
+# or maps at once (a multiple of mmap.ALLOCATIONGRANULARITY).
 HASH_BLOCK = 1024 * 1024
+HASH_WINDOW = 8 * 1024 * 1024
 
 
 @dataclass
@@ -67,18 +70,28 @@ class ImportResult:
         return lines
 
 
-def hash_file(path: Path, root: Path | None = None) -> str:
+def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str:
     """BLAKE3 (`HASH_ALGORITHM`, the provenance's digest of a source file), opened through
     `open_source` (no FIFO, device, or link out of `root`). Read a block at a time into one
-    buffer, not mapped: a mapped file that shrinks while it is hashed kills the process with
-    SIGBUS, where a read just ends early (and the import's own check then names the file)."""
+    buffer; or, `mapped`, hashed where the page cache holds it, a window at a time (about a
+    quarter less CPU on a camera file: no copy). A mapped file that shrinks meanwhile kills the
+    process with SIGBUS, so `mapped` is only for a worker process whose death the importer
+    reads as a changed source (`SourceWatch`); a read just ends early."""
     h = blake3.blake3()
     fd = open_source(path, root)
     try:
-        buffer = bytearray(max(1, min(HASH_BLOCK, os.fstat(fd).st_size)))
-        view = memoryview(buffer)
-        while n := os.readv(fd, [buffer]):
-            h.update(view[:n])
+        size = os.fstat(fd).st_size
+        if mapped:
+            for offset in range(0, size, HASH_WINDOW):
+                length = min(HASH_WINDOW, size - offset)
+                with mmap.mmap(fd, length, access=mmap.ACCESS_READ, offset=offset) as window:
+                    window.madvise(mmap.MADV_SEQUENTIAL)
+                    h.update(window)
+        else:
+            buffer = bytearray(max(1, min(HASH_BLOCK, size)))
+            view = memoryview(buffer)
+            while n := os.readv(fd, [buffer]):
+                h.update(view[:n])
     finally:
         os.close(fd)
     return h.hexdigest()
@@ -147,11 +160,18 @@ class BackgroundHash:
         return self._result
 
 
-def source_file_entry(path: Path, levels: int = 1) -> dict[str, object]:
+def source_file_entry(path: Path, levels: int = 1, mapped: bool = False) -> dict[str, object]:
     """Provenance entry for one source file: its name with `levels` path parts (never the
-    machine-specific folder above), size and digest (under the key `HASH_ALGORITHM`)."""
+    machine-specific folder above), size and digest (under the key `HASH_ALGORITHM`;
+    `mapped`: see `hash_file`)."""
     name = "/".join(path.parts[-levels:])
-    return {"name": name, "size": path.stat().st_size, HASH_ALGORITHM: hash_file(path)}
+    digest = hash_file(path, mapped=mapped)
+    return {"name": name, "size": path.stat().st_size, HASH_ALGORITHM: digest}
+
+
+def source_file_entries(paths: list[Path], levels: int, mapped: bool) -> list[dict[str, object]]:
+    """`source_file_entry` of each path: one task for an importer's worker process."""
+    return [source_file_entry(p, levels, mapped) for p in paths]
 
 
 def make_provenance(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import h5py
 import numpy as np
@@ -272,3 +273,21 @@ def test_source_watch_names_a_source_rewritten_or_removed(tmp_path):
     b.unlink()
     with pytest.raises(ChangedSourceError, match="removed"):
         watch.check()
+
+
+def _cut_short_and_die(paths, levels, mapped):
+    """In a worker: what a mapped hash of a camera file cut short meanwhile comes to."""
+    os.truncate(paths[0], paths[0].stat().st_size // 3)
+    os.kill(os.getpid(), signal.SIGBUS)
+
+
+def test_a_hashing_worker_killed_by_a_source_cut_short_is_named(tmp_path, monkeypatch):
+    from atn_data.importers import comma
+
+    cam, _ = write_comma_clip(tmp_path / "src", frames=6, x_chunks=None)
+    monkeypatch.setattr(comma, "source_file_entries", _cut_short_and_die)
+    (job,) = discover(tmp_path / "src")
+    with pytest.raises(ChangedSourceError, match="changed while it was imported") as info:
+        run_job(job, tmp_path / "out", ImportOptions())
+    assert info.value.path == cam
+    assert not list((tmp_path / "out").iterdir())
