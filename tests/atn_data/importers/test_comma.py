@@ -233,6 +233,15 @@ def test_only_whole_contiguous_unfiltered_x_is_mapped(tmp_path):
         camera.close()
 
 
+def _import_is_refused_naming(tmp_path, cam):
+    """The clip in tmp_path/src imports to one ChangedSourceError naming `cam`, and no output."""
+    (job,) = discover(tmp_path / "src")
+    with pytest.raises(ChangedSourceError, match="changed while it was imported") as info:
+        run_job(job, tmp_path / "out", ImportOptions())
+    assert info.value.path == cam
+    assert not list((tmp_path / "out").iterdir())
+
+
 @pytest.mark.parametrize("x_chunks", [(1, 3, 160, 320), None])
 def test_a_camera_file_cut_short_during_the_import_is_named(tmp_path, monkeypatch, x_chunks):
     """Mapped (a worker dies of SIGBUS) or read with h5py (which reads zeros past the end):
@@ -251,11 +260,7 @@ def test_a_camera_file_cut_short_during_the_import_is_named(tmp_path, monkeypatc
         return write_block(*args, **kwargs)
 
     monkeypatch.setattr(comma, "_write_block", cut_short)
-    (job,) = discover(tmp_path / "src")
-    with pytest.raises(ChangedSourceError, match="changed while it was imported") as info:
-        run_job(job, tmp_path / "out", ImportOptions())
-    assert info.value.path == cam
-    assert not list((tmp_path / "out").iterdir())
+    _import_is_refused_naming(tmp_path, cam)
 
 
 def test_source_watch_names_a_source_rewritten_or_removed(tmp_path):
@@ -286,8 +291,4 @@ def test_a_hashing_worker_killed_by_a_source_cut_short_is_named(tmp_path, monkey
 
     cam, _ = write_comma_clip(tmp_path / "src", frames=6, x_chunks=None)
     monkeypatch.setattr(comma, "source_file_entries", _cut_short_and_die)
-    (job,) = discover(tmp_path / "src")
-    with pytest.raises(ChangedSourceError, match="changed while it was imported") as info:
-        run_job(job, tmp_path / "out", ImportOptions())
-    assert info.value.path == cam
-    assert not list((tmp_path / "out").iterdir())
+    _import_is_refused_naming(tmp_path, cam)
