@@ -127,7 +127,9 @@ def _state(path: Path) -> tuple[int, int]:
 class BackgroundHash:
     """Digests of large source files computed in a thread while the import runs (blake3
     releases the GIL), so provenance costs no extra wall time. `entries` computes the
-    provenance entries another way (a folder of images) instead of one per path."""
+    provenance entries another way (a folder of images) instead of one per path. `result()`,
+    which an importer asks for before it keeps its output, also checks that none of `paths`
+    changed since (`SourceWatch`): the digests and the frames are then of the same file."""
 
     def __init__(
         self,
@@ -138,6 +140,7 @@ class BackgroundHash:
         self._paths = paths
         self._levels = levels
         self._entries = entries
+        self._watch = SourceWatch(paths)
         self._result: list[dict[str, object]] | None = None
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -154,6 +157,7 @@ class BackgroundHash:
 
     def result(self) -> list[dict[str, object]]:
         self._thread.join()
+        self._watch.check()  # before the hash's own error: a vanished file is named as such
         if self._error is not None:
             raise self._error
         assert self._result is not None

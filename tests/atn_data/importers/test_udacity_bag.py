@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import shutil
 
 import blake3
 import cv2
 import numpy as np
 import pytest
 
-from atn_data.errors import BadFieldError, MissingSignalError
+from atn_data.errors import BadFieldError, ChangedSourceError, MissingSignalError
 from atn_data.importers import ImportOptions, discover, run_job
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, KINEMATICS, STEERING
 from atn_data.reader import RecordingReader
@@ -153,3 +155,36 @@ def test_a_bag_without_steering_reports_is_refused(tmp_path):
         w.write(conn, 10**9, store.serialize_ros1(msg, "sensor_msgs/msg/CompressedImage"))
     with pytest.raises(MissingSignalError, match="no /vehicle/steering_report topic"):
         _import(tmp_path / "cams.bag", tmp_path / "out")
+
+
+def test_a_bag_rewritten_during_the_import_is_named(bag, tmp_path, monkeypatch):
+    """The digest and the frames must be of one file: a bag touched mid-import is refused."""
+    from atn_data.importers import udacity_bag
+
+    path = tmp_path / "src" / bag[0].name
+    path.parent.mkdir()
+    shutil.copy(bag[0], path)
+    write_steering = udacity_bag._write_steering
+
+    def touch_then_write(*args, **kwargs):
+        os.utime(path, ns=(1, 1))
+        return write_steering(*args, **kwargs)
+
+    monkeypatch.setattr(udacity_bag, "_write_steering", touch_then_write)
+    with pytest.raises(ChangedSourceError, match="rewritten while it was imported") as info:
+        _import(path, tmp_path / "out")
+    assert info.value.path == path
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_background_hash_names_a_source_changed_meanwhile(tmp_path):
+    from atn_data.importers.common import BackgroundHash
+
+    src = tmp_path / "a.bin"
+    src.write_bytes(b"x" * 1000)
+    assert BackgroundHash([src]).result()[0]["blake3"] == blake3.blake3(b"x" * 1000).hexdigest()
+    hashes = BackgroundHash([src])
+    with src.open("ab") as f:
+        f.write(b"more")
+    with pytest.raises(ChangedSourceError, match=r"\(1000 bytes, now 1004\)"):
+        hashes.result()
