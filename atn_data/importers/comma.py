@@ -193,37 +193,21 @@ def import_comma(
             # hashed mapped in a worker, where a source cut short under the map is survivable
             hashes = pool.submit(source_file_entries, [clip.cam_path, clip.log_path], 2, True)
             with RecordingWriter(out_path) as writer:
-                frame_times = _write_watched(clip, pool, slots, writer, options, result, progress)
+                with clip.watch.blamed(BrokenProcessPool, BadInputError):
+                    frame_times = _write_blocks(
+                        clip, pool, slots, writer, options, result, progress
+                    )
+                    source_files = hashes.result()
+                clip.watch.check()  # the frames and digests are of the files as they were opened
                 missing = clip.X.shape[0] - len(frame_times)
                 if missing > 0:
                     result.skipped["camera frames no log row points at"] = missing
-                prov = _provenance(job, clip, options, _watched(clip, hashes), frame_times)
+                prov = _provenance(job, clip, options, source_files, frame_times)
                 writer.add_provenance(prov)
                 result.messages = sum(writer.counts.values())
     result.frames = len(frame_times)
     result.skipped = +result.skipped  # drop zero counts
     return result
-
-
-def _watched(clip: _Clip, future: Future):
-    """A worker's result; its death put down to a source that changed, as `_write_watched`."""
-    try:
-        return future.result()
-    except (BrokenProcessPool, BadInputError):
-        clip.watch.check()
-        raise
-
-
-def _write_watched(clip: _Clip, *args) -> list[int]:
-    """`_write_blocks`, then a check that neither source changed meanwhile; a worker's death is
-    put down to the camera file where it changed (cut short under a worker's map: SIGBUS)."""
-    try:
-        frame_times = _write_blocks(clip, *args)
-    except (BrokenProcessPool, BadInputError):
-        clip.watch.check()  # a changed source is named as such, however a worker found it out
-        raise
-    clip.watch.check()
-    return frame_times
 
 
 def _write_blocks(clip, pool, slots, writer, options, result, progress) -> list[int]:

@@ -8,7 +8,8 @@ import os
 import stat
 import threading
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +118,16 @@ class SourceWatch:
                 raise ChangedSourceError(path, why)
             if now_mtime_ns != mtime_ns:
                 raise ChangedSourceError(path, "rewritten while it was imported")
+
+    @contextmanager
+    def blamed(self, *errors: type[BaseException]) -> Iterator[None]:
+        """Inside: any of `errors` (a worker's death, its bad-input error) is first put down to
+        a source that changed, when one did (`check`), and raised as it came otherwise."""
+        try:
+            yield
+        except errors:
+            self.check()
+            raise
 
 
 def _state(path: Path) -> tuple[int, int]:
