@@ -34,6 +34,7 @@ class ViewOptions:
     end_s: float | None = None
     max_frames: int | None = None
     flow: bool = False
+    class_ids: bool = False  # labels as class ids (SegmentationImage), not colour PNGs
 
     def __post_init__(self) -> None:
         if self.topics is not None:

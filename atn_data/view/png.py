@@ -9,11 +9,18 @@ cover every compressed byte), and "Sub" is undone through OpenCV's integral imag
 running sum is the difference of two rows of the 2-D one, and mod 256 only the low byte of
 each sum matters. Same pixels, for about a quarter of cv2.imdecode's CPU. Anything else
 returns None, and the caller decodes with OpenCV as before.
+
+The view's default does not decode labels at all: a gray8 PNG and a palette PNG of the same
+bit depth hold the same filtered, deflated bytes (one byte per pixel), so turning the header's
+colour type from 0 to 3 and adding a PLTE chunk of the class colours makes the label a colour
+image any PNG decoder shows, with its IDAT chunks copied untouched. No library rewrites a PNG's
+header without decoding its pixels, hence the few lines here.
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -27,35 +34,104 @@ _MAX_PIXELS = 1 << 26
 _MAX_INTEGRAL_PIXELS = (1 << 31) // 256
 
 
+def _walk(data: bytes) -> Iterator[tuple[bytes, int, int]]:
+    """(kind, start, end) of each chunk whose CRC holds, `data[start:end]` being the whole
+    chunk (length, kind, body, CRC); stops at the first that does not (or is cut short)."""
+    if not data.startswith(SIGNATURE):
+        return
+    pos = len(SIGNATURE)
+    while pos + 12 <= len(data):
+        (n,) = struct.unpack_from(">I", data, pos)
+        end = pos + 8 + n
+        if end + 4 > len(data):
+            return
+        (crc,) = struct.unpack_from(">I", data, end)
+        if zlib.crc32(data[pos + 4 : end]) != crc:
+            return
+        yield data[pos + 4 : pos + 8], pos, end + 4
+        pos = end + 4
+
+
+def _gray8_header(body: bytes) -> tuple[int, int] | None:
+    """(width, height) of an IHDR body declaring 8-bit gray, not interlaced."""
+    if len(body) != 13:
+        return None
+    w, h, *rest = struct.unpack(">IIBBBBB", body)
+    if tuple(rest) != _IHDR_GRAY8 or not 0 < w * h <= _MAX_PIXELS:
+        return None
+    return w, h
+
+
 def _chunks(data: bytes) -> tuple[tuple[int, int], bytes] | None:
     """(width, height) and the joined IDAT payload of a gray8 PNG with only IHDR, IDAT and
     IEND chunks whose CRCs hold; None for any other file."""
-    if not data.startswith(SIGNATURE):
-        return None
-    pos, size, idat = len(SIGNATURE), None, []
-    while pos + 12 <= len(data):
-        (n,) = struct.unpack_from(">I", data, pos)
-        kind = data[pos + 4 : pos + 8]
-        end = pos + 8 + n
-        if end + 4 > len(data):
-            return None
-        (crc,) = struct.unpack_from(">I", data, end)
-        if zlib.crc32(data[pos + 4 : end]) != crc:
-            return None
-        body = data[pos + 8 : end]
-        if kind == b"IHDR" and size is None and n == 13:
-            w, h, *rest = struct.unpack(">IIBBBBB", body)
-            if tuple(rest) != _IHDR_GRAY8 or not 0 < w * h <= _MAX_PIXELS:
+    size, idat = None, []
+    for kind, start, end in _walk(data):
+        body = data[start + 8 : end - 4]
+        if kind == b"IHDR" and size is None:
+            size = _gray8_header(body)
+            if size is None:
                 return None
-            size = (w, h)
         elif kind == b"IDAT" and size is not None:
             idat.append(body)
         elif kind == b"IEND" and size is not None and idat:
             return size, b"".join(idat)
         else:
             return None
-        pos = end + 4
     return None
+
+
+def _chunk(kind: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+
+def palette_chunk(colours: Sequence[tuple[int, int, int]]) -> bytes:
+    """A PLTE chunk: colour i is what pixel value i shows (at most 256 RGB entries)."""
+    if not 0 < len(colours) <= 256:
+        raise ValueError("a PNG palette holds 1 to 256 colours")
+    return _chunk(b"PLTE", bytes(v for rgb in colours for v in rgb))
+
+
+_IEND = _chunk(b"IEND", b"")
+
+
+def gray8_as_palette(data: bytes, plte: bytes) -> bytes | None:
+    """The same PNG with its pixel values read as indices into `plte` (from `palette_chunk`):
+    its IDAT chunks copied as they are, ancillary chunks (gamma, text, a gray tRNS or bKGD
+    that would not fit a palette image) left out. None unless it is a non-interlaced 8-bit
+    gray PNG whose chunks' CRCs hold and which has no other critical chunk."""
+    parts, size, seen_idat = [SIGNATURE], None, False
+    for kind, start, end in _walk(data):
+        if kind == b"IHDR" and size is None:
+            size = _gray8_header(data[start + 8 : end - 4])
+            if size is None:
+                return None
+            w, h = size
+            parts += [_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0)), plte]
+        elif size is None:
+            return None
+        elif kind == b"IDAT":
+            parts.append(data[start:end])
+            seen_idat = True
+        elif kind == b"IEND":
+            if not seen_idat:
+                return None
+            parts.append(_IEND)
+            return b"".join(parts)
+        elif not kind[0] & 0x20:  # an unknown critical chunk (or a second IHDR, a PLTE)
+            return None
+    return None
+
+
+def encode_palette(ids: np.ndarray, plte: bytes) -> bytes:
+    """A palette PNG of uint8 (H, W) pixel values: the slow path, for labels that
+    `gray8_as_palette` does not take and OpenCV decoded. Rows unfiltered, zlib level 6."""
+    h, w = ids.shape
+    rows = np.zeros((h, w + 1), np.uint8)
+    rows[:, 1:] = ids
+    header = _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0))
+    idat = _chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
+    return b"".join([SIGNATURE, header, plte, idat, _IEND])
 
 
 def gray8_size(data: bytes) -> tuple[int, int] | None:

@@ -4,6 +4,7 @@ sidecar) to Rerun, streaming message by message."""
 from __future__ import annotations
 
 import bisect
+import functools
 import zlib
 from collections import deque
 from collections.abc import Callable
@@ -22,7 +23,13 @@ from atn_data.reader import Image, RecordingReader
 from atn_data.view import entities as ent
 from atn_data.view.context import ClipIndex, ViewContext, time_window
 from atn_data.view.flow import FlowColouring
-from atn_data.view.png import decode_gray8, gray8_size
+from atn_data.view.png import (
+    decode_gray8,
+    encode_palette,
+    gray8_as_palette,
+    gray8_size,
+    palette_chunk,
+)
 
 HUMAN_COLOR = (230, 230, 230)
 MODEL_COLORS = ((255, 140, 0), (0, 190, 255), (220, 60, 200), (90, 220, 90))
@@ -32,11 +39,33 @@ MODEL_COLORS = ((255, 140, 0), (0, 190, 255), (220, 60, 200), (90, 220, 90))
 LABEL_THREADS = 1
 LABEL_BLOCK = 64  # labels decoded per pool task and sent per column: 3 MB at 160x320
 LABEL_BLOCKS_IN_FLIGHT = 3
+# Labels shown in colour lie over the camera as SegmentationImage would: half opaque, on top.
+LABEL_OPACITY = 0.5
+LABEL_DRAW_ORDER = 10.0
 
 
 def annotation_context() -> rr.AnnotationContext:
     """Names and colours of the segmentation classes, from `schemas/`' class table."""
     return rr.AnnotationContext([(c.id, c.name, c.color) for c in schemas.seg_classes()])
+
+
+@functools.cache
+def label_palette() -> bytes:
+    """The PLTE chunk of the class colours; values with no class get a grey of their own, so
+    a label with unknown ids still shows them apart."""
+    colours = {c.id: c.color for c in schemas.seg_classes()}
+    grey = [(v, v, v) for v in range(256)]
+    return palette_chunk([colours.get(i, grey[i]) for i in range(256)])
+
+
+def colour_label(path: Path, t_ns: int, image: Image) -> bytes:
+    """A `/labels/segmentation` PNG as a palette PNG of the class colours, for Rerun to show
+    as an encoded image: the same compressed pixels (no decoding) where the label is an
+    OpenCV-style gray8 PNG, else decoded (checked) and written again."""
+    coloured = gray8_as_palette(image.data, label_palette())
+    if coloured is not None:
+        return coloured
+    return encode_palette(decode_labels(path, t_ns, image), label_palette())
 
 
 def decode_labels(path: Path, t_ns: int, image: Image, out: np.ndarray | None = None) -> np.ndarray:
@@ -71,6 +100,10 @@ def decode_label_block(path: Path, times: list[int], images: list[Image]) -> np.
     return block
 
 
+def _label_style() -> rr.EncodedImage:
+    return rr.EncodedImage.from_fields(opacity=LABEL_OPACITY, draw_order=LABEL_DRAW_ORDER)
+
+
 def clip_id_of(reader: RecordingReader) -> str:
     """The provenance's clip id, else the file name without extension."""
     prov = reader.provenance()
@@ -84,6 +117,9 @@ def _info_document(reader: RecordingReader, clip_id: str) -> rr.TextDocument:
     if prov is not None:
         lines += ["", f"source format: {prov.source_format}", f"steer ratio: {prov.steer_ratio}"]
         lines += [f"- source file `{f.get('name')}`" for f in prov.source_files]
+    if layout.LABELS in reader.channels:
+        lines += ["", "segmentation classes (label colour, RGB):"]
+        lines += [f"- {c.id} `{c.name}`: {c.color}" for c in schemas.seg_classes()]
     return rr.TextDocument("\n".join(lines), media_type="text/markdown")
 
 
@@ -174,6 +210,17 @@ class _RecordingLogger:
             self.ctx.logger.rgb(f"{self.root}/{ent.FLOW}", t, frame, rgb)
 
     def _labels(self, _topic: str, t: int, img: Image) -> None:
+        if self.ctx.options.class_ids:
+            self._class_ids(t, img)
+            return
+        entity = f"{self.root}/{ent.SEGMENTATION}"
+        self.ctx.static_once(entity, _label_style)
+        coloured = colour_label(self.path, t, img)
+        self.ctx.logger.encoded(entity, t, self.index.frame_of(t), coloured, "png")
+
+    def _class_ids(self, t: int, img: Image) -> None:
+        """Labels decoded to class ids for a SegmentationImage (`--class-ids`): the viewer then
+        names the class under the pointer, for about twice the view's CPU a frame."""
         size = gray8_size(img.data)
         if self.block[0] and (size is None or size != self.label_size):
             self._submit()  # a block holds labels of one size

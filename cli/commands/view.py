@@ -55,6 +55,14 @@ def view_cmd(
     flow: Annotated[
         bool, typer.Option("--flow", help="Also show optical flow (OpenCV DIS) as colour.")
     ] = False,
+    class_ids: Annotated[
+        bool,
+        typer.Option(
+            "--class-ids",
+            help="Segmentation as class ids: the viewer names the class under the pointer, "
+            "for about twice the CPU. Default: the labels in the class colours.",
+        ),
+    ] = False,
 ) -> None:
     """Show camera, segmentation, human and model steering, kinematics and curation in Rerun.
 
@@ -70,7 +78,12 @@ def view_cmd(
     mode = SAVE if save is not None else SERVE if serve else SPAWN
     try:
         options = ViewOptions(
-            topics=_topics(topics), start_s=start, end_s=end, max_frames=max_frames, flow=flow
+            topics=_topics(topics),
+            start_s=start,
+            end_s=end,
+            max_frames=max_frames,
+            flow=flow,
+            class_ids=class_ids,
         )
         with ViewSession(mode, save_path=save, web_port=web_port, grpc_port=grpc_port) as s:
             if s.url:

@@ -1,4 +1,5 @@
-"""The view's fast label decoder gives OpenCV's pixels, or steps aside for OpenCV."""
+"""The view's label paths: the fast decoder gives OpenCV's pixels or steps aside for OpenCV;
+the palette conversion shows the same pixels in colour without decoding them."""
 
 from __future__ import annotations
 
@@ -11,8 +12,14 @@ import pytest
 
 from atn_data.errors import BadInputError
 from atn_data.reader import Image
-from atn_data.view.png import decode_gray8
-from atn_data.view.recording import decode_label_block, decode_labels
+from atn_data.view.png import decode_gray8, encode_palette, gray8_as_palette
+from atn_data.view.png import palette_chunk as png_palette_chunk
+from atn_data.view.recording import (
+    colour_label,
+    decode_label_block,
+    decode_labels,
+    label_palette,
+)
 
 
 def _opencv(data: bytes) -> np.ndarray:
@@ -135,3 +142,69 @@ def test_zlib_streams_it_does_not_take():
         b"",
     ):
         assert png._inflate(bad) is None
+
+
+def _palette() -> tuple[bytes, np.ndarray]:
+    """256 distinct colours, so a wrong index shows."""
+    i = np.arange(256, dtype=np.uint8)
+    colours = np.stack([i, 255 - i, i // 2 + 64 * (i % 2)], axis=1)
+    return png_palette_chunk([tuple(int(v) for v in c) for c in colours]), colours
+
+
+def _as_rgb(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+
+
+@pytest.mark.parametrize(("h", "w"), [(160, 320), (1, 1), (33, 65)])
+def test_gray8_labels_become_palette_pngs_of_the_same_pixels(h, w):
+    """Any row filters (libpng's own choice at level 9 included): the IDAT bytes are copied."""
+    plte, colours = _palette()
+    for seed, params in ((0, []), (1, [cv2.IMWRITE_PNG_COMPRESSION, 9])):
+        ids = _labels(seed, h, w)
+        data = cv2.imencode(".png", ids, params)[1].tobytes()
+        coloured = gray8_as_palette(data, plte)
+        assert coloured is not None and coloured[25] == 3  # colour type: palette
+        np.testing.assert_array_equal(_as_rgb(coloured), colours[ids])
+        idat = data[data.index(b"IDAT") - 4 : data.index(b"IEND") - 4]
+        assert idat in coloured
+
+
+def test_palette_conversion_leaves_out_ancillary_chunks_and_refuses_the_rest():
+    plte, colours = _palette()
+    ids = _labels(3, 8, 8)
+    data = cv2.imencode(".png", ids)[1].tobytes()
+    end = data.index(b"IEND") - 4
+    extra = data[:33] + _chunk(b"tEXt", b"k\x00v") + data[33:]
+    coloured = gray8_as_palette(extra, plte)
+    assert coloured == gray8_as_palette(data, plte) and b"tEXt" not in coloured
+    np.testing.assert_array_equal(_as_rgb(coloured), colours[ids])
+    bad_crc = bytearray(data)
+    bad_crc[end - 1] ^= 0xFF
+    critical = data[:33] + _chunk(b"ABCD", b"") + data[33:]
+    no_idat = data[:33] + data[end:]
+    rgb = cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes()
+    deep = cv2.imencode(".png", ids.astype(np.uint16))[1].tobytes()
+    interlaced = bytearray(data[:33])
+    interlaced[28] = 1
+    interlaced = bytes(interlaced[:29]) + struct.pack(">I", zlib.crc32(interlaced[12:29]))
+    for other in (bytes(bad_crc), critical, no_idat, rgb, deep, interlaced + data[33:],
+                  data[:-6], b"not a png", b""):  # fmt: skip
+        assert gray8_as_palette(other, plte) is None
+
+
+def test_labels_it_does_not_take_are_decoded_and_written_again(tmp_path):
+    """A 1-bit label (OpenCV's bilevel PNG) goes the slow way, through OpenCV's pixels; an
+    undecodable one is the same error as before."""
+    ids = (_labels(5, 16, 24) % 2).astype(np.uint8)
+    data = cv2.imencode(".png", ids, [cv2.IMWRITE_PNG_BILEVEL, 1])[1].tobytes()
+    plte, colours = _palette()
+    assert gray8_as_palette(data, plte) is None
+    np.testing.assert_array_equal(
+        _as_rgb(encode_palette(_opencv(data), plte)), colours[_opencv(data)]
+    )
+    coloured = colour_label(tmp_path / "x.mcap", 0, Image(data, "png"))
+    np.testing.assert_array_equal(
+        _as_rgb(coloured), _as_rgb(encode_palette(_opencv(data), label_palette()))
+    )
+    with pytest.raises(BadInputError, match="does not decode"):
+        colour_label(tmp_path / "x.mcap", 5, Image(b"\x89PNG\r\n\x1a\nbroken", "png"))

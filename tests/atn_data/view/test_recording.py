@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -59,7 +60,7 @@ def test_entities_and_counts(saved):
     assert expected <= rrd.entities
     assert f"{ROOT}/flow" not in rrd.entities  # only with --flow
     assert len(rrd.rows(FRONT, "EncodedImage:blob")) == 30
-    assert len(rrd.rows(f"{FRONT}/segmentation", "SegmentationImage:buffer")) == 30
+    assert len(rrd.rows(f"{FRONT}/segmentation", "EncodedImage:blob")) == 30
     # accel is null on every third frame: those rows are absent, not zero
     assert len(rrd.scalars(f"{ROOT}/kinematics/accel_mps2")) == 20
     assert [s.recording_id for s in rrd.recordings] and len(rrd.blueprints) == 1
@@ -99,11 +100,40 @@ def test_human_and_model_steering_values(saved):
     assert names == [["run-a"]]
 
 
-def test_segmentation_ids_and_class_table(saved):
+def _class_colours() -> np.ndarray:
+    colours = np.zeros((256, 3), np.uint8)
+    for c in schemas.seg_classes():
+        colours[c.id] = c.color
+    return colours
+
+
+def test_segmentation_shown_in_the_class_colours(saved, rec):
+    """By default each label goes to Rerun as a PNG in the class colours, half opaque over
+    the camera; the info panel names the colours."""
     _out, _summary, rrd = saved
+    entity = f"{FRONT}/segmentation"
+    blobs = rrd.rows(entity, "EncodedImage:blob")
+    assert {row[0] for row in rrd.rows(entity, "EncodedImage:media_type")} == {"image/png"}
+    assert rrd.index(entity, "frame", "EncodedImage:blob") == list(range(30))
+    for i in (0, 17):
+        bgr = cv2.imdecode(np.frombuffer(bytes(blobs[i][0]), np.uint8), cv2.IMREAD_COLOR)
+        np.testing.assert_array_equal(bgr[..., ::-1], _class_colours()[label_ids(i)])
+    assert rrd.rows(entity, "EncodedImage:opacity") == [[0.5]]
+    assert rrd.rows(entity, "EncodedImage:draw_order")[0][0] > 0  # over the camera
+    (doc,) = rrd.rows(f"{ROOT}/info", "TextDocument:text")
+    for c in schemas.seg_classes():
+        assert f"{c.id} `{c.name}`: {c.color}" in doc[0]
+
+
+def test_segmentation_as_class_ids(rec, tmp_path):
+    """--class-ids: the labels decoded, as Rerun's SegmentationImage with the class table."""
+    out = tmp_path / "ids.rrd"
+    save_rrd([rec.path], out, ViewOptions(class_ids=True))
+    rrd = Rrd(out)
     buffers = rrd.rows(f"{FRONT}/segmentation", "SegmentationImage:buffer")
     fmt = rrd.rows(f"{FRONT}/segmentation", "SegmentationImage:format")[0][0]
     assert (fmt["width"], fmt["height"]) == (320, 160)
+    assert len(buffers) == 30 and not rrd.rows(f"{FRONT}/segmentation", "EncodedImage:blob")
     for i in (0, 17):
         ids = np.frombuffer(bytes(buffers[i][0]), np.uint8).reshape(160, 320)
         np.testing.assert_array_equal(ids, label_ids(i))

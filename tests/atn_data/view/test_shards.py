@@ -58,7 +58,7 @@ def test_kept_frames_come_from_the_shards(curated, shards_only):
     # without the recording, the frame timeline counts kept frames
     frames = rrd.index(f"/{TRAIN_CLIP}/camera/front", "frame", "EncodedImage:blob")
     assert frames == list(range(40))
-    assert len(rrd.rows(f"/{TEST_CLIP}/camera/front/segmentation", "SegmentationImage:buffer"))
+    assert len(rrd.rows(f"/{TEST_CLIP}/camera/front/segmentation", "EncodedImage:blob"))
 
 
 def test_curation_decisions_track(curated, shards_only):
