@@ -9,6 +9,8 @@ The work is split in two so that evaluation and the closed-loop policy can reuse
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -47,6 +49,7 @@ class ATN(nn.Module):
         # The segmentation's upsampling folded into the backbone's first convolution where it
         # can be (`upsampled_conv`); False computes it as written (the tests compare the two).
         self.fuse_upsampling = True
+        self._first_conv_cache: tuple[tuple | None, tuple[Tensor, Tensor] | None] = (None, None)
         self.segnet_frozen = False  # `freeze_segnet`: SegNet stays in eval mode while training
         self.register_buffer("kin_center", torch.tensor(self.norm.kin_center), persistent=False)
         self.register_buffer("kin_scale", torch.tensor(self.norm.kin_scale), persistent=False)
@@ -78,10 +81,17 @@ class ATN(nn.Module):
     # -- per frame ----------------------------------------------------------------------------
 
     def encode(
-        self, frames: Tensor, flow_px: Tensor | None = None, prev_frames: Tensor | None = None
+        self,
+        frames: Tensor,
+        flow_px: Tensor | None = None,
+        prev_frames: Tensor | None = None,
+        flow_input: Callable[[], Tensor] | None = None,
     ) -> dict[str, Tensor]:
         """uint8 (N, H, W, 3) frames (+ DIS flow (N, H, W, 2), or the previous frames for the
-        learned flow) to CNN features (N, F), with segmentation logits and flow when used."""
+        learned flow) to CNN features (N, F), with segmentation logits and flow when used.
+
+        `flow_input` instead of `flow_px`: a call giving `dis_flow_input(flow_px)`, made only
+        once SegNet is done, so a streaming caller can compute the flow alongside it."""
         cfg = self.cfg
         img = preprocess.images(frames, cfg, self.imagenet)
         size = img.shape[-2:]
@@ -103,15 +113,22 @@ class ATN(nn.Module):
             out["flow"] = flow
             parts.append(self._knocked("flow", self._stable(flow)))
         elif cfg.flow == "dis":
-            if flow_px is None:
+            if flow_input is not None:
+                parts.append(flow_input())
+            elif flow_px is None:
                 raise ValueError("this model takes DIS flow: the window reader needs flow=True")
-            parts.append(self._knocked("flow", self._stable(preprocess.flow(flow_px, cfg))))
+            else:
+                parts.append(self.dis_flow_input(flow_px))
         if seg_probs is not None:
             out["features"] = self._backbone_upsampling(parts, seg_probs)
             return out
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
         out["features"] = self.backbone(_nhwc(x))
         return out
+
+    def dis_flow_input(self, flow_px: Tensor) -> Tensor:
+        """DIS flow (N, H, W, 2) in camera pixels to the backbone's flow channels."""
+        return self._knocked("flow", self._stable(preprocess.flow(flow_px, self.cfg)))
 
     def _fuses_upsampling(self, probs: Tensor, size: torch.Size) -> bool:
         """Whether the segmentation's 2x upsampling can go into the base backbone's first
@@ -135,14 +152,26 @@ class ATN(nn.Module):
         numbers to float rounding; no full-size maps, their gradient taken at half size)."""
         net = self.backbone.net
         first = net.blocks[0]
-        weight, c = first.conv.weight, probs.shape[1]
-        others = torch.cat([weight[:, :3], weight[:, 3 + c :]], dim=1)
+        others, folded = self._split_first_conv(first.conv.weight, probs.shape[1])
         y = F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.conv.bias, stride=2)
-        y = y + upsampled_conv(_nhwc(probs), weight[:, 3 : 3 + c], y.shape[-2:])
+        y = y + folded_conv(_nhwc(probs), folded, y.shape[-2:])
         h = first.finish(y)
         for block in net.blocks[1:]:
             h = block(h)
         return self.backbone.pool(h).flatten(1)
+
+    def _split_first_conv(self, weight: Tensor, classes: int) -> tuple[Tensor, Tensor]:
+        """The first convolution's weights for image and flow, and those of the probabilities
+        folded with the upsampling. Without gradients (inference) they are kept until the
+        weights change: at batch 1 making them took a fifth of the backbone's time."""
+        key = (weight.data_ptr(), weight._version, classes)
+        if not torch.is_grad_enabled() and self._first_conv_cache[0] == key:
+            return self._first_conv_cache[1]
+        others = torch.cat([weight[:, :3], weight[:, 3 + classes :]], dim=1)
+        split = others, fold_upsampling(weight[:, 3 : 3 + classes])
+        if not torch.is_grad_enabled():
+            self._first_conv_cache = (key, split)
+        return split
 
     def _stable(self, flow: Tensor) -> Tensor:
         return preprocess.stabilise(flow) if self.cfg.flow_stabilise else flow
@@ -331,8 +360,17 @@ def upsampled_conv(probs: Tensor, weight: Tensor, out_size: torch.Size) -> Tenso
     (O, C, 5, 5), no padding), computed at the size of `probs`: the upsampling and the
     convolution are both linear, so they fold into one 4x4 convolution of the edge-padded maps
     with taps UPSAMPLED_TAPS @ weight @ UPSAMPLED_TAPS.T."""
+    return folded_conv(probs, fold_upsampling(weight), out_size)
+
+
+def fold_upsampling(weight: Tensor) -> Tensor:
+    """The 4x4 taps `upsampled_conv` convolves with: UPSAMPLED_TAPS @ weight @ UPSAMPLED_TAPS.T."""
     taps = UPSAMPLED_TAPS.to(weight)
-    folded = torch.einsum("da,ocab,eb->ocde", taps, weight, taps)
+    return torch.einsum("da,ocab,eb->ocde", taps, weight, taps)
+
+
+def folded_conv(probs: Tensor, folded: Tensor, out_size: torch.Size) -> Tensor:
+    """`upsampled_conv` with its taps already folded (`fold_upsampling`)."""
     padded = F.pad(probs, (1, 1, 1, 1), mode="replicate")
     return F.conv2d(padded, folded)[..., : out_size[0], : out_size[1]]
 

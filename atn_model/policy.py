@@ -8,7 +8,9 @@ human's). Evaluation on recorded data runs the same `Stepper`, so both score the
 
 from __future__ import annotations
 
+import os
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,6 +148,7 @@ class Policy:
         self.device = next(model.parameters()).device
         self.steering_frame = model.norm.steering_frame
         self._dis = DisFlow() if cfg.uses_dis_flow else None
+        self._flow_thread: tuple[int, ThreadPoolExecutor] | None = None
         self._stepper = Stepper(model, cfg, cached=cached)  # cached: see Stepper
         self._prev: np.ndarray | None = None
 
@@ -167,20 +170,35 @@ class Policy:
         """Features of one frame, flow taken against the previous frame given to this policy."""
         frame = np.ascontiguousarray(frame_rgb)
         x = torch.from_numpy(frame)[None].to(self.device)
-        flow_px = prev = None
+        prev_frame, self._prev = self._prev, frame
         if self._dis is not None:
-            f = (
-                self._dis(self._prev, frame)
-                if self._prev is not None
-                else np.zeros((*frame.shape[:2], 2), np.float32)
-            )
-            flow_px = torch.from_numpy(f)[None].to(self.device)
-        elif self.cfg.flow == "learned":
-            prev = torch.from_numpy(self._prev if self._prev is not None else frame)[None].to(
-                self.device
-            )
-        self._prev = frame
-        return self.model.encode(x, flow_px, prev)["features"][0]
+            flow = self._flow_worker().submit(self._dis_flow_input, prev_frame, frame)
+            return self.model.encode(x, flow_input=flow.result)["features"][0]
+        prev = None
+        if self.cfg.flow == "learned":
+            before = prev_frame if prev_frame is not None else frame
+            prev = torch.from_numpy(before)[None].to(self.device)
+        return self.model.encode(x, None, prev)["features"][0]
+
+    def _flow_worker(self) -> ThreadPoolExecutor:
+        """The thread that makes each frame's flow (DIS, then resized and stabilised) while
+        this one runs SegNet: OpenCV and torch let go of the GIL, so on 2 cores the two
+        overlap, and on a busy machine the policy has two threads' share of the CPU. Made
+        anew in a forked child, where the parent's thread does not exist."""
+        if self._flow_thread is None or self._flow_thread[0] != os.getpid():
+            pool = ThreadPoolExecutor(1, thread_name_prefix="policy-flow")
+            self._flow_thread = (os.getpid(), pool)
+        return self._flow_thread[1]
+
+    @torch.inference_mode()  # per thread: the flow thread's own
+    def _dis_flow_input(self, prev: np.ndarray | None, frame: np.ndarray) -> Tensor:
+        """The backbone's flow channels for `frame`: none (zero motion) for a first frame."""
+        f = (
+            self._dis(prev, frame)
+            if prev is not None
+            else np.zeros((*frame.shape[:2], 2), np.float32)
+        )
+        return self.model.dis_flow_input(torch.from_numpy(f)[None].to(self.device))
 
     def __call__(self, frame_rgb: np.ndarray, kinematics: dict[str, Any] | None = None) -> float:
         if frame_rgb.shape != FRAME_SHAPE or frame_rgb.dtype != np.uint8:

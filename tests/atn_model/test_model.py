@@ -287,3 +287,23 @@ def test_segmentation_upsampling_folded_into_the_first_convolution_changes_nothi
     assert counted == []  # the fused path went round the backbone's own forward
     resnet = ATN(ModelConfig(backbone="resnet")).eval()
     assert not resnet._fuses_upsampling(torch.zeros(1, 10, 33, 100), torch.Size((66, 200)))
+
+
+def test_folded_first_convolution_kept_only_while_its_weights_stay():
+    """Without gradients the fused path keeps the folded weights; weights changed in place
+    (an optimiser step, a loaded checkpoint) are folded again."""
+    cfg = ModelConfig(flow="none")
+    net = ATN(cfg).eval()
+    b = batch(cfg, b=2, base=5)
+    with torch.no_grad():
+        net(b)
+        kept = net._first_conv_cache[1]
+        assert kept is not None
+        net(b)
+        assert net._first_conv_cache[1] is kept
+        net.backbone.net.blocks[0].conv.weight.mul_(1.5)
+        got = net(b)["steering"]
+        assert net._first_conv_cache[1] is not kept
+        net.fuse_upsampling = False
+        want = net(b)["steering"]
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)

@@ -100,3 +100,24 @@ def test_threads_must_be_positive(bad):
     assert torch.get_num_threads() == 1
     set_threads(2)
     assert torch.get_num_threads() == 2
+
+
+def test_flow_made_on_its_own_thread_is_the_flow_evaluation_uses():
+    """The policy makes each frame's DIS flow on a second thread while SegNet runs: the
+    features are those of `encode` given the flow between the same frames, zero flow for the
+    first frame after a reset."""
+    from atn_data.flow import DisFlow
+
+    cfg = CONFIGS["atn-base"]
+    model = _model(cfg)
+    policy, dis = Policy(model, cfg, cached=True), DisFlow()
+    frames = _frames(4)
+    with torch.inference_mode():
+        for i, frame in enumerate(frames):
+            if i == 2:
+                policy.reset()
+            got = policy.encode(frame)
+            flow = np.zeros((160, 320, 2), np.float32) if i in (0, 2) else dis(frames[i - 1], frame)
+            x = torch.from_numpy(frame)[None]
+            want = model.encode(x, torch.from_numpy(flow)[None])["features"][0]
+            torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-6)
