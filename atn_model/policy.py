@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -30,10 +31,13 @@ LATENCY_THREADS = 1
 
 
 def set_threads(threads: int) -> None:
-    """torch's intra-op threads for this process (`drive`/`simulate --threads`)."""
+    """torch's intra-op threads and OpenCV's for this process (`drive`/`simulate --threads`).
+    OpenCV's too: DIS on its default two threads took twice the CPU of one for no less wall
+    time (2 cores), CPU the policy's own two threads (SegNet, flow) then lacked."""
     if threads < 1:
         raise ValueError(f"threads must be >= 1, not {threads}")
     torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
 
 
 @dataclass

@@ -26,8 +26,9 @@ ThreadsOption = Annotated[
     int,
     typer.Option(
         "--threads",
-        help="torch threads for the model (>= 1); 1 by default: at one frame a time a "
-        "second thread gains little, and on a busy 2-core machine it costs several times that.",
+        help="torch and OpenCV threads for the model (>= 1); 1 by default: at one frame a "
+        "time a second thread gains little, and on a busy 2-core machine it costs several "
+        "times that. The ATN's flow has a thread of its own beside them.",
     ),
 ]
 
@@ -40,7 +41,7 @@ def check_threads(threads: int) -> None:
 
 
 def use_threads(threads: int) -> None:
-    """torch's threads for the model (checked first)."""
+    """torch's and OpenCV's threads for the model (checked first)."""
     check_threads(threads)
     from atn_model.policy import set_threads
 

@@ -32,6 +32,23 @@ def test_stabilise_removes_a_uniform_shift_and_keeps_parallax():
     assert torch.allclose(stabilise(torch.full((2, 2, 5, 7), 4.0)), torch.zeros(2, 2, 5, 7))
 
 
+@pytest.mark.parametrize("shape", [(1, 2, 66, 200), (3, 2, 5, 7), (2, 2, 1, 1), (1, 2, 4, 4)])
+def test_stabilise_takes_torch_s_lower_median_however_it_is_found(shape):
+    """On the CPU without gradients the median comes from numpy's partial sort: the same
+    value torch.median gives (the lower middle one for an even count), NaN included; with
+    gradients torch's, which routes them."""
+    g = torch.Generator().manual_seed(seed(3))
+    maps = torch.randn(shape, generator=g).round(decimals=1)  # ties, as in real flow
+    want = maps - maps.flatten(2).median(dim=2).values[:, :, None, None]
+    assert torch.equal(stabilise(maps), want)
+    maps[0, 0, 0, 0] = float("nan")
+    want = maps - maps.flatten(2).median(dim=2).values[:, :, None, None]
+    torch.testing.assert_close(stabilise(maps), want, equal_nan=True)
+    grad = torch.randn(shape, generator=g).requires_grad_()
+    stabilise(grad).sum().backward()
+    assert grad.grad is not None
+
+
 @pytest.mark.parametrize("on", [True, False])
 def test_the_network_sees_the_turn_only_with_raw_flow(on):
     cfg = ModelConfig(seg=False, flow_stabilise=on)

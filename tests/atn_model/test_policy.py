@@ -3,6 +3,7 @@ steers as the whole-window decode does, and its thread setting refuses nonsense.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -98,8 +99,14 @@ def test_threads_must_be_positive(bad):
     with pytest.raises(ValueError, match="threads must be >= 1"):
         set_threads(bad)
     assert torch.get_num_threads() == 1
-    set_threads(2)
-    assert torch.get_num_threads() == 2
+    opencv = cv2.getNumThreads()
+    try:
+        set_threads(2)
+        assert torch.get_num_threads() == 2 and cv2.getNumThreads() == 2
+        set_threads(1)
+        assert torch.get_num_threads() == 1 and cv2.getNumThreads() == 1
+    finally:
+        cv2.setNumThreads(opencv)
 
 
 def test_flow_made_on_its_own_thread_is_the_flow_evaluation_uses():
