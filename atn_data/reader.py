@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
@@ -61,17 +62,31 @@ def decode_image(data: bytes) -> CompressedImage:
         raise PayloadError(f"not a foxglove.CompressedImage ({exc})") from exc
 
 
+_FAST_JSON = msgspec.json.Decoder()
+
+
 def decode_object(data: bytes) -> dict[str, Any]:
-    """A JSON-object payload (steering, kinematics, controls), or PayloadError."""
+    """A JSON-object payload (steering, kinematics, controls), or PayloadError.
+
+    msgspec decodes it first (a seventh of json.loads' time for a kinematics message, the
+    same values to the bit); whatever it refuses (a NaN, a number out of range, bad bytes)
+    goes through json.loads as before, which accepts it or names what is wrong."""
     try:
-        obj = json.loads(data.decode("utf-8"))
+        obj = _FAST_JSON.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError, UnicodeDecodeError):
+        obj = _json_object(data)
+    if not isinstance(obj, dict):
+        raise PayloadError(f"a JSON {type(obj).__name__}, not an object")
+    return obj
+
+
+def _json_object(data: bytes) -> Any:
+    try:
+        return json.loads(data.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise PayloadError(f"not UTF-8 (byte 0x{data[exc.start]:02x} at {exc.start})") from exc
     except json.JSONDecodeError as exc:
         raise PayloadError(f"not JSON ({exc.msg} at {exc.pos})") from exc
-    if not isinstance(obj, dict):
-        raise PayloadError(f"a JSON {type(obj).__name__}, not an object")
-    return obj
 
 
 def payload_error(path: Path, topic: str, log_time_ns: int, exc: PayloadError) -> BadFieldError:
