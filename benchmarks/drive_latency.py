@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import base64
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -31,6 +32,9 @@ import cv2
 import numpy as np
 import torch
 import websocket
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine_speed import python_loop_ms  # noqa: E402
 
 from atn_sim.simulation import Simulation
 from atn_sim.udacity.client import SimCar, telemetry_frame
@@ -162,7 +166,10 @@ def main() -> None:
         f"320x160 JPEG ~{jpeg_kb:.1f} KB, torch {torch.__version__} on CPU, "
         f"{torch.get_num_threads()} threads, OpenCV {cv2.__version__}"
     )
-    print(f"machine: {os.cpu_count()} cpus, load average before {load_average()}")
+    print(
+        f"machine: {os.cpu_count()} cpus, load average before {load_average()}; speed probe "
+        f"(machine_speed.py) {python_loop_ms():.0f} ms"
+    )
     rows = [("floor", floor_policy, "constant 0, never looks at the frame")]
     for kind, run in (("nvidia", args.nvidia_run), ("atn", args.atn_run)):
         policy, note = model_policy(kind, run)
@@ -186,7 +193,7 @@ def main() -> None:
             f"{note}; {verdict}"
         )
     print(f"budget: {BUDGET_MS:.0f} ms per exchange (20 Hz); ratio = p99 / budget, <= 1 passes")
-    print(f"load average after {load_average()}")
+    print(f"load average after {load_average()}; speed probe {python_loop_ms():.0f} ms")
 
 
 if __name__ == "__main__":

@@ -2,12 +2,15 @@
 
 The floor reads every payload the view reads (same reader, same topics, same time order) and
 writes it to a file, nothing else. The view does that plus what Rerun needs: camera bytes
-passed through as EncodedImage, label PNGs decoded to class ids, scalars, an .rrd written.
+passed through as EncodedImage, label PNGs as palette PNGs in the class colours (header
+rewritten, pixels not decoded), scalars, an .rrd written. The target (issue 18) is for that
+default; a second row, without a target, shows `--class-ids` (labels decoded to class ids for
+a SegmentationImage) against the same floor.
 Each measurement runs in its own process (best of --repeat, the two sides alternating) so peak
 RSS is its own; the view also runs on a recording twice as long to show that memory does not
 grow with length.
 
-    .venv/bin/python benchmarks/view_speed.py [--frames 3000] [--repeat 3]
+    .venv/bin/python benchmarks/view_speed.py [--frames 3000] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from machine_speed import python_loop_ms  # noqa: E402
 from memory import peak_rss_mb  # noqa: E402
 
 TARGET_FPS = 2000
@@ -79,35 +83,39 @@ def make_recording(path: Path, frames: int) -> None:
             w.model_steering(t, angle + 0.3, "road_wheel", "bench-model", angle)
 
 
-def _copy(src: Path, dst: Path, topics: list[str] | None) -> int:
+def _copy(src: Path, dst: Path) -> int:
     """The floor: every payload the view reads, read in the same order and written out."""
     from atn_data.reader import RecordingReader
 
     frames = 0
     with RecordingReader(src) as reader, open(dst, "wb") as out:
-        for msg in reader.messages(topics, decode=False):
+        for msg in reader.messages(None, decode=False):
             out.write(msg.value)
             frames += msg.topic == reader.camera_topic
     return frames
 
 
-def _view(src: Path, dst: Path, topics: list[str] | None) -> int:
+def _view(src: Path, dst: Path, class_ids: bool = False) -> int:
     from atn_data.view import ViewOptions, save_rrd
 
-    options = ViewOptions(topics=tuple(topics) if topics else None)
+    options = ViewOptions(class_ids=class_ids)
     return save_rrd([src], dst, options).total_frames
 
 
-def _child(kind: str, src: str, dst: str, topics: str) -> None:
+def _child(kind: str, src: str, dst: str) -> None:
+    """Run one measurement and print it as JSON (peak RSS is this process's alone); kind is
+    copy, view or view-class-ids."""
     """Run one measurement and print it as JSON (peak RSS is this process's alone)."""
-    chosen = topics.split(",") if topics else None
     import atn_data.reader
     import atn_data.view  # noqa: F401 - imports are not part of what is timed
 
     before = resource.getrusage(resource.RUSAGE_SELF)
     main0 = time.thread_time()
     t0 = time.perf_counter()
-    frames = (_copy if kind == "copy" else _view)(Path(src), Path(dst), chosen)
+    if kind == "copy":
+        frames = _copy(Path(src), Path(dst))
+    else:
+        frames = _view(Path(src), Path(dst), class_ids=kind == "view-class-ids")
     seconds = time.perf_counter() - t0
     main_cpu = time.thread_time() - main0
     after = resource.getrusage(resource.RUSAGE_SELF)
@@ -119,30 +127,32 @@ def _child(kind: str, src: str, dst: str, topics: str) -> None:
     print(json.dumps(out))
 
 
-def _run(kind: str, src: Path, dst: Path, topics: str) -> dict:
-    cmd = [sys.executable, __file__, "--child", kind, str(src), str(dst), topics]
+def _run(kind: str, src: Path, dst: Path) -> dict:
+    cmd = [sys.executable, __file__, "--child", kind, str(src), str(dst)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     dst.unlink(missing_ok=True)
     return json.loads(out.strip().splitlines()[-1])
 
 
-def _pair(src: Path, tmp: Path, topics: str, repeat: int) -> tuple[dict, dict]:
+def _pair(src: Path, tmp: Path, view_kind: str, repeat: int) -> tuple[dict, dict]:
     """Best of `repeat` for the floor and the view, run alternately so that a change in the
     machine's load (it is shared) falls on both sides alike."""
     best: dict[str, dict] = {}
     for _ in range(repeat):
-        for kind, dst in (("copy", tmp / "copy.bin"), ("view", tmp / "view.rrd")):
-            r = _run(kind, src, dst, topics)
+        for kind, dst in (("copy", tmp / "copy.bin"), (view_kind, tmp / "view.rrd")):
+            r = _run(kind, src, dst)
             if kind not in best or r["seconds"] < best[kind]["seconds"]:
                 best[kind] = r
-    return best["copy"], best["view"]
+    return best["copy"], best[view_kind]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    # 5: this VM's speed changes by half within seconds (machine_speed.py); with fewer rounds
+    # one side's best could come from a slow spell and the other's from a fast one.
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         _child(*args.child)
@@ -156,21 +166,20 @@ def main() -> None:
         print(f"recording: {args.frames} frames, {mb:.1f} MB, front camera + labels + steering "
               f"+ kinematics + controls + model steering")  # fmt: skip
         load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-        print(f"machine: {os.cpu_count()} cpus, load average before {load}")
+        print(
+            f"machine: {os.cpu_count()} cpus, load average before {load}; speed probe "
+            f"(machine_speed.py) {python_loop_ms():.0f} ms"
+        )
         ok = True
         views = {}
-        cases = [
-            ("all topics", ""),
-            ("without labels", "/camera/front,/vehicle/steering,/vehicle/kinematics,"
-             "/vehicle/controls,/model/steering"),
-        ]  # fmt: skip
-        for name, topics in cases:
-            copy, view = _pair(src, tmp, topics, args.repeat)
+        cases = [("all topics", "view", True), ("--class-ids", "view-class-ids", False)]
+        for name, kind, judged in cases:
+            copy, view = _pair(src, tmp, kind, args.repeat)
             copy_fps = copy["frames"] / copy["seconds"]
             view_fps = view["frames"] / view["seconds"]
             ratio = view_fps / copy_fps
             met = view_fps >= TARGET_FPS and ratio >= TARGET_RATIO
-            verdict = "ok" if met else "MISSED"
+            verdict = ("ok" if met else "MISSED") if judged else "no target, for comparison"
             print(
                 f"{name:>15}: view {view_fps:6.0f} frames/s, copy-the-bytes floor "
                 f"{copy_fps:6.0f} frames/s, ratio view/copy {ratio:.2f}; CPU per frame: view "
@@ -184,15 +193,18 @@ def main() -> None:
             other_us = 1e6 * (view["cpu_s"] - view["main_cpu_s"]) / view["frames"]
             print(f"{'':>15}  view CPU per frame: main thread {main_us:.0f} us, other threads "
                   f"{other_us:.0f} us")  # fmt: skip
-            ok &= met
+            ok &= met or not judged
             views[name] = view
-        long = _run("view", src2, tmp / "view2.rrd", "")
+        long = _run("view", src2, tmp / "view2.rrd")
         print(
             f"peak RSS of the view (all topics): {views['all topics']['rss_mb']:.0f} MB at "
             f"{args.frames} frames, {long['rss_mb']:.0f} MB at {2 * args.frames} frames"
         )
         load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-        print(f"load average after {load}; result:", "ok" if ok else "below target")
+        print(
+            f"load average after {load}; speed probe {python_loop_ms():.0f} ms; result:",
+            "ok" if ok else "below target",
+        )
 
 
 if __name__ == "__main__":
