@@ -19,6 +19,7 @@ header without decoding its pixels, hence the few lines here.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Iterator, Sequence
 
@@ -34,19 +35,18 @@ _MAX_PIXELS = 1 << 26
 _MAX_INTEGRAL_PIXELS = (1 << 31) // 256
 
 
+_U32 = struct.Struct(">I")
+
+
 def _walk(data: bytes) -> Iterator[tuple[bytes, int, int]]:
     """(kind, start, end) of each chunk whose CRC holds, `data[start:end]` being the whole
     chunk (length, kind, body, CRC); stops at the first that does not (or is cut short)."""
     if not data.startswith(SIGNATURE):
         return
-    pos = len(SIGNATURE)
-    while pos + 12 <= len(data):
-        (n,) = struct.unpack_from(">I", data, pos)
-        end = pos + 8 + n
-        if end + 4 > len(data):
-            return
-        (crc,) = struct.unpack_from(">I", data, end)
-        if zlib.crc32(data[pos + 4 : end]) != crc:
+    view, size, pos = memoryview(data), len(data), len(SIGNATURE)
+    while pos + 12 <= size:
+        end = pos + 8 + _U32.unpack_from(data, pos)[0]
+        if end + 4 > size or zlib.crc32(view[pos + 4 : end]) != _U32.unpack_from(data, end)[0]:
             return
         yield data[pos + 4 : pos + 8], pos, end + 4
         pos = end + 4
@@ -100,18 +100,17 @@ def gray8_as_palette(data: bytes, plte: bytes) -> bytes | None:
     its IDAT chunks copied as they are, ancillary chunks (gamma, text, a gray tRNS or bKGD
     that would not fit a palette image) left out. None unless it is a non-interlaced 8-bit
     gray PNG whose chunks' CRCs hold and which has no other critical chunk."""
-    parts, size, seen_idat = [SIGNATURE], None, False
+    view, parts, seen_idat = memoryview(data), [], False
     for kind, start, end in _walk(data):
-        if kind == b"IHDR" and size is None:
+        if not parts:
+            if kind != b"IHDR":
+                return None
             size = _gray8_header(data[start + 8 : end - 4])
             if size is None:
                 return None
-            w, h = size
-            parts += [_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0)), plte]
-        elif size is None:
-            return None
+            parts.append(_palette_head(size, plte))
         elif kind == b"IDAT":
-            parts.append(data[start:end])
+            parts.append(view[start:end])
             seen_idat = True
         elif kind == b"IEND":
             if not seen_idat:
@@ -123,15 +122,22 @@ def gray8_as_palette(data: bytes, plte: bytes) -> bytes | None:
     return None
 
 
+@functools.lru_cache(maxsize=64)
+def _palette_head(size: tuple[int, int], plte: bytes) -> bytes:
+    """Signature, palette IHDR and PLTE of a (width, height) image: the same for every label
+    of a recording, so made once."""
+    w, h = size
+    return SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0)) + plte
+
+
 def encode_palette(ids: np.ndarray, plte: bytes) -> bytes:
     """A palette PNG of uint8 (H, W) pixel values: the slow path, for labels that
     `gray8_as_palette` does not take and OpenCV decoded. Rows unfiltered, zlib level 6."""
     h, w = ids.shape
     rows = np.zeros((h, w + 1), np.uint8)
     rows[:, 1:] = ids
-    header = _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0))
     idat = _chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
-    return b"".join([SIGNATURE, header, plte, idat, _IEND])
+    return b"".join([_palette_head((w, h), plte), idat, _IEND])
 
 
 def gray8_size(data: bytes) -> tuple[int, int] | None:

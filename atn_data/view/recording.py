@@ -326,7 +326,8 @@ def log_recording(
         clip_id = clip_id_of(reader)
         if index is None:
             index = _clip_index(ctx, reader, clip_id)
-        ctx.static_once("/", annotation_context)
+        if ctx.options.class_ids:  # only class ids need it (building it took ~25 ms)
+            ctx.static_once("/", annotation_context)
         topics = ctx.options.selected(reader.topics())
         if index.camera_times:
             ctx.static_once(f"{index.root}/{ent.INFO}", lambda: _info_document(reader, clip_id))

@@ -55,7 +55,6 @@ def test_entities_and_counts(saved):
         f"{ROOT}/kinematics/heading_deg",
         f"{ROOT}/kinematics/curb_distance_m",
         f"{ROOT}/controls/throttle",
-        "/",
     }
     assert expected <= rrd.entities
     assert f"{ROOT}/flow" not in rrd.entities  # only with --flow
@@ -120,6 +119,7 @@ def test_segmentation_shown_in_the_class_colours(saved, rec):
         np.testing.assert_array_equal(bgr[..., ::-1], _class_colours()[label_ids(i)])
     assert rrd.rows(entity, "EncodedImage:opacity") == [[0.5]]
     assert rrd.rows(entity, "EncodedImage:draw_order")[0][0] > 0  # over the camera
+    assert not rrd.rows("/", "AnnotationContext:context")  # no class ids to name
     (doc,) = rrd.rows(f"{ROOT}/info", "TextDocument:text")
     for c in schemas.seg_classes():
         assert f"{c.id} `{c.name}`: {c.color}" in doc[0]
