@@ -105,7 +105,6 @@ def _view(src: Path, dst: Path, class_ids: bool = False) -> int:
 def _child(kind: str, src: str, dst: str) -> None:
     """Run one measurement and print it as JSON (peak RSS is this process's alone); kind is
     copy, view or view-class-ids."""
-    """Run one measurement and print it as JSON (peak RSS is this process's alone)."""
     import atn_data.reader
     import atn_data.view  # noqa: F401 - imports are not part of what is timed
 

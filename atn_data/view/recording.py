@@ -54,8 +54,7 @@ def label_palette() -> bytes:
     """The PLTE chunk of the class colours; values with no class get a grey of their own, so
     a label with unknown ids still shows them apart."""
     colours = {c.id: c.color for c in schemas.seg_classes()}
-    grey = [(v, v, v) for v in range(256)]
-    return palette_chunk([colours.get(i, grey[i]) for i in range(256)])
+    return palette_chunk([colours.get(i, (i, i, i)) for i in range(256)])
 
 
 def colour_label(path: Path, t_ns: int, image: Image) -> bytes:
