@@ -253,7 +253,7 @@ class ATN(nn.Module):
         """The part of `decode` that sees one frame alone: (B, F) features (+ (B, 4) kinematics
         and mask, (B,) previous steering and mask) to (B, G), the LSTM's input projection (the
         head's input without an LSTM). A streaming caller keeps it for every window the frame
-        is in, instead of recomputing it once per window (`decode_steps`)."""
+        is in, instead of recomputing it once per window (`step_chains`)."""
         x = features
         if self.cfg.kinematics:
             assert kin is not None and kin_mask is not None and prev_deg is not None
@@ -264,17 +264,25 @@ class ATN(nn.Module):
             return x
         return F.linear(x, self.lstm.weight_ih_l0, self.lstm.bias_ih_l0)
 
-    def decode_steps(self, inputs: Tensor) -> Tensor:
-        """(B, T, G) `step_input`s of a window, oldest first, to (B,) the angle of its last
-        frame: `decode(...)[:, -1]` to float rounding, the LSTM run from a zero state as
-        there, one step at a time (at B = 1 the fused RNN kernel's per-call cost is most of
-        the work)."""
+    def step_chains(
+        self, inputs: Tensor, state: tuple[Tensor, Tensor] | None
+    ) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """A stream's LSTM kept as the chains its windows need: one frame's `step_input`
+        (G,) stepped, in one batched cell, into each chain of `state` ((k, H) hidden and cell,
+        oldest chain first) and into a new chain from a zero state. Returns the angle of the
+        oldest chain (that of the window started there: `decode(...)[:, -1]` to float
+        rounding, the LSTM run from a zero state as there) and the k + 1 chains; the caller
+        drops the oldest once it spans a whole window. At batch 1 the per-call cost of each
+        cell is most of the work, so one call a frame instead of a window's worth."""
         if self.lstm is None:
-            return self._angle(inputs[:, -1])
-        h = c = inputs.new_zeros(inputs.shape[0], self.lstm.hidden_size)
-        for t in range(inputs.shape[1]):
-            h, c = _lstm_cell(self.lstm, inputs[:, t], h, c)
-        return self._angle(h)
+            return self._angle(inputs[None])[0], None
+        zero = inputs.new_zeros(1, self.lstm.hidden_size)
+        if state is None:
+            h = c = zero
+        else:
+            h, c = torch.cat([state[0], zero]), torch.cat([state[1], zero])
+        h, c = _lstm_cell(self.lstm, inputs.expand(h.shape[0], -1), h, c)
+        return self._angle(h[:1])[0], (h, c)
 
     def _temporal(self, x: Tensor) -> Tensor:
         return self.lstm(x)[0] if self.lstm is not None else x

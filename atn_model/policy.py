@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from atn_data.flow import DisFlow
 from atn_model.checkpoint import load_run_model
 from atn_model.config import KINEMATICS_INPUTS, ModelConfig
+from atn_model.fused import fused_for_inference
 
 FRAME_SHAPE = (160, 320, 3)
 # torch threads for one frame at a time: at batch 1 a second thread gains little, and on a
@@ -46,7 +47,6 @@ class _Frame:
     kin: np.ndarray
     kin_mask: np.ndarray
     pred: float | None = None
-    inputs: Tensor | None = None  # `ATN.step_input` of this frame, when cached
 
 
 class Stepper:
@@ -54,9 +54,10 @@ class Stepper:
     previous steering (0 and flagged missing for the first frame after a reset).
 
     `cached`: each frame's share of the decode (`ATN.step_input`: with its kinematics and
-    previous steering, which no later frame changes) is computed once and kept, and each
-    window runs only the LSTM's recurrence (`ATN.decode_steps`); the same angles to float
-    rounding. Off by default, so evaluation keeps the numbers it has always had."""
+    previous steering, which no later frame changes) is computed once, and the LSTM's state
+    is kept for each window still open (`ATN.step_chains`: one batched cell step a frame,
+    not a window's worth); the same angles to float rounding. Off by default, so evaluation
+    keeps the numbers it has always had."""
 
     def __init__(
         self, model: nn.Module, cfg: ModelConfig, without_prev: bool = False, cached: bool = False
@@ -70,6 +71,7 @@ class Stepper:
 
     def reset(self) -> None:
         self._frames: deque[_Frame] = deque(maxlen=self.cfg.window + 1)
+        self._chains: tuple[Tensor, Tensor] | None = None  # `ATN.step_chains`' state
 
     @torch.inference_mode()
     def step(self, features: Tensor, kin: np.ndarray, kin_mask: np.ndarray) -> float:
@@ -87,7 +89,7 @@ class Stepper:
         if self.cfg.kinematics:
             prev = before.pred if before is not None else 0.0
             known = before is not None and not self.without_prev
-            new.inputs = self.model.step_input(
+            inputs = self.model.step_input(
                 x,
                 torch.as_tensor(new.kin, device=x.device)[None],
                 torch.as_tensor(new.kin_mask, device=x.device)[None],
@@ -95,10 +97,12 @@ class Stepper:
                 torch.tensor([1.0 if known else 0.0], dtype=torch.float32, device=x.device),
             )[0]
         else:
-            new.inputs = self.model.step_input(x)[0]
-        t = min(len(frames), self.cfg.window)
-        window = [frames[i].inputs for i in range(len(frames) - t, len(frames))]
-        return float(self.model.decode_steps(torch.stack(window)[None])[0])
+            inputs = self.model.step_input(x)[0]
+        angle, chains = self.model.step_chains(inputs, self._chains)
+        if chains is not None and chains[0].shape[0] == self.cfg.window:
+            chains = (chains[0][1:], chains[1][1:])  # spans a whole window: the next starts after
+        self._chains = chains
+        return float(angle)
 
     def _window_angle(self) -> float:
         """The whole window through `decode`, as evaluation has always run it."""
@@ -137,7 +141,11 @@ def kinematics_arrays(kinematics: dict[str, Any] | None) -> tuple[np.ndarray, np
 
 
 class Policy:
-    """A trained run as a stateful callable; `reset()` between drives."""
+    """A trained run as a stateful callable; `reset()` between drives.
+
+    `fused`: the policy runs its own copy of the model with batch norms folded into the
+    convolutions (`atn_model.fused`), about a fifth less CPU a frame; the same angles to float
+    rounding. Off by default, so closed-loop evaluation keeps the numbers it has always had."""
 
     def __init__(
         self,
@@ -145,8 +153,10 @@ class Policy:
         cfg: ModelConfig,
         run_config: dict[str, Any] | None = None,
         cached: bool = False,
+        fused: bool = False,
     ):
-        self.model = model.eval()
+        model = fused_for_inference(model.eval()) if fused else model.eval()
+        self.model = model
         self.cfg = cfg
         self.run_config = run_config or {}
         self.device = next(model.parameters()).device
@@ -157,9 +167,11 @@ class Policy:
         self._prev: np.ndarray | None = None
 
     @classmethod
-    def load(cls, run_dir: str | Path, device: str = "cpu", cached: bool = False) -> Policy:
+    def load(
+        cls, run_dir: str | Path, device: str = "cpu", cached: bool = False, fused: bool = False
+    ) -> Policy:
         model, cfg, run_config = load_run_model(Path(run_dir), device)
-        return cls(model, cfg, run_config, cached)
+        return cls(model, cfg, run_config, cached, fused)
 
     @property
     def cached(self) -> bool:

@@ -6,10 +6,11 @@ built-in simulator rendered) and waits for the `steer` answer, lock-step; p50 an
 wall time between the two, per policy:
 - floor: a policy that returns 0 without looking: the protocol, base64 and JPEG decode alone;
 - nvidia and atn: `atn_model.policy.Policy` on the CPU as `atn-data drive` serves it (cached
-  steps, `--threads` torch threads), from the run folders given, or, when none is given, from
-  freshly initialised default configs (the cost of the network does not depend on its
-  weights; the output says which);
-- atn-window: the same ATN decoding each whole window again, as evaluation does.
+  steps, batch norms fused, `--threads` torch threads), from the run folders given, or, when
+  none is given, from freshly initialised default configs (the cost of the network does not
+  depend on its weights; the output says which);
+- atn-window: the same ATN as closed-loop evaluation runs it: each whole window decoded
+  again, batch norms as trained.
 
 The ATN's targets (issue 18) are for a machine at load ~1: policy p99 <= 10 ms and round trip
 p99 <= 12 ms; at load 5, policy p99 <= 25 ms.
@@ -83,18 +84,20 @@ def floor_policy(rgb: np.ndarray, kinematics: dict) -> float:
     return 0.0
 
 
-def model_policy(kind: str, run: Path | None, cached: bool = True):
+def model_policy(kind: str, run: Path | None, served: bool = True):
+    """The policy as `drive` serves it (cached, fused), or as evaluation runs it."""
     from atn_model.policy import Policy
 
     if run is not None:
-        return Policy.load(run, device="cpu", cached=cached), f"trained run {run}"
+        policy = Policy.load(run, device="cpu", cached=served, fused=served)
+        return policy, f"trained run {run}"
     from atn_model.config import ModelConfig
     from atn_model.models import build_model
 
     cfg = ModelConfig(model=kind)
     torch.manual_seed(0)
     note = f"fresh init of default {cfg.describe()} (no run given)"
-    return Policy(build_model(cfg), cfg, cached=cached), note
+    return Policy(build_model(cfg).eval(), cfg, cached=served, fused=served), note
 
 
 def load_average() -> str:
@@ -174,8 +177,8 @@ def main() -> None:
     for kind, run in (("nvidia", args.nvidia_run), ("atn", args.atn_run)):
         policy, note = model_policy(kind, run)
         rows.append((kind, policy, note))
-    policy, note = model_policy("atn", args.atn_run, cached=False)
-    rows.append(("atn-window", policy, note + ", whole window decoded each frame"))
+    policy, note = model_policy("atn", args.atn_run, served=False)
+    rows.append(("atn-window", policy, note + ", as evaluation runs it (whole window, not fused)"))
     cols = ("p50 ms", "p99 ms", "policy p50", "policy p99", "p99/50ms")
     header = f"{'policy':<10} " + " ".join(f"{c:>10}" for c in cols)[2:] + "  weights"
     print(header)

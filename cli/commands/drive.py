@@ -108,8 +108,9 @@ def drive(
     from atn_sim.udacity.server import DriveConfig, DriveServer, Pilot
 
     use_threads(threads)
-    # cached: each frame's share of the LSTM's work is kept for the next windows.
-    policy = Policy.load(run, device=device, cached=True)
+    # cached: each frame's share of the LSTM's work is kept for the next windows; fused: batch
+    # norms folded into the convolutions (the same angles to float rounding, less CPU).
+    policy = Policy.load(run, device=device, cached=True, fused=True)
     if policy.steering_frame != "road_wheel":
         raise BadInputError(
             run, f"model predicts {policy.steering_frame} angles; the simulator steers road wheels"
@@ -119,8 +120,8 @@ def drive(
     recorders: list[DriveRecorder] = []
 
     def make_pilot() -> Pilot:
-        """Each connection its own policy state (previous frame, LSTM), sharing the weights:
-        a new simulator must not reset the one already driving."""
+        """Each connection its own policy state (previous frame, LSTM), sharing the (fused)
+        weights: a new simulator must not reset the one already driving."""
         own = Policy(policy.model, policy.cfg, policy.run_config, cached=True)
         if record is None:
             return Pilot(own, config)

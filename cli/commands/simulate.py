@@ -94,7 +94,7 @@ def _closed_loop(
     from atn_model.policy import Policy
 
     use_threads(threads)
-    policy = Policy.load(run, device=device, cached=True)  # as `drive` serves it
+    policy = Policy.load(run, device=device, cached=True, fused=True)  # as `drive` serves it
     hz = hz or control_hz_of(policy.run_config)
     with progress() as bar:
         task = bar.add_task(f"{track}, metres", total=round(km * 1000))

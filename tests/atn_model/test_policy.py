@@ -67,13 +67,16 @@ def _drive(policy: Policy, frames: list[np.ndarray]) -> list[float]:
     return out
 
 
+@pytest.mark.parametrize("fused", [False, True], ids=["as-trained", "fused"])
 @pytest.mark.parametrize("name", CONFIGS)
-def test_cached_policy_steers_as_the_whole_window_decode(name):
+def test_cached_policy_steers_as_the_whole_window_decode(name, fused):
+    """`drive`'s policy (cached steps, and batch norms folded) against evaluation's."""
     cfg = CONFIGS[name]
     model = _model(cfg)
     frames = _frames(10)
-    plain, cached = Policy(model, cfg), Policy(model, cfg, cached=True)
+    plain, cached = Policy(model, cfg), Policy(model, cfg, cached=True, fused=fused)
     assert not plain.cached and cached.cached == (cfg.model == "atn")
+    assert (cached.model is not model) == fused
     want, got = _drive(plain, frames), _drive(cached, frames)
     assert max(abs(a) for a in want) > 0.5
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
