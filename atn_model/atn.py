@@ -91,23 +91,23 @@ class ATN(nn.Module):
         learned flow) to CNN features (N, F), with segmentation logits and flow when used.
 
         `flow_input` instead of `flow_px`: a call giving `dis_flow_input(flow_px)`, made only
-        once SegNet is done, so a streaming caller can compute the flow alongside it."""
+        once SegNet is done, so a streaming caller can compute the flow alongside it (see also
+        `folds_upsampling`)."""
         cfg = self.cfg
-        img = preprocess.images(frames, cfg, self.imagenet)
+        img = self.image_input(frames)
         size = img.shape[-2:]
         parts, out = [self._knocked("image", img)], {}
         seg_probs = None
         if self.segnet is not None:
-            logits = self.segnet(_nhwc(preprocess.rescale(img, cfg.seg_scale)))
+            logits, probs = self.segment(img)
             out["seg_logits"] = logits
-            probs = torch.softmax(logits, dim=1)
-            if self._fuses_upsampling(probs, size):
+            if self.folds_upsampling():
                 seg_probs = probs  # upsampled inside the backbone's first convolution
             else:
                 parts.append(self._knocked("segmentation", preprocess.resize(probs, size)))
         if self.flownet is not None:
             prev = frames if prev_frames is None else prev_frames
-            prev_img = preprocess.images(prev, cfg, self.imagenet)
+            prev_img = self.image_input(prev)
             pair = preprocess.rescale(torch.cat([prev_img, img], dim=1), cfg.flow_net_scale)
             flow = preprocess.resize(self.flownet(pair), size)
             out["flow"] = flow
@@ -120,41 +120,62 @@ class ATN(nn.Module):
             else:
                 parts.append(self.dis_flow_input(flow_px))
         if seg_probs is not None:
-            out["features"] = self._backbone_upsampling(parts, seg_probs)
+            out["features"] = self.features_folded(self.first_conv_part(parts), seg_probs)
             return out
         x = preprocess.rescale(torch.cat(parts, dim=1), cfg.backbone_input_scale)
         out["features"] = self.backbone(_nhwc(x))
         return out
 
+    def image_input(self, frames: Tensor) -> Tensor:
+        """uint8 (N, H, W, 3) frames to the network's image channels (N, 3, h, w)."""
+        return preprocess.images(frames, self.cfg, self.imagenet)
+
+    def segment(self, img: Tensor) -> tuple[Tensor, Tensor]:
+        """`image_input` to SegNet's logits and class probabilities, at `seg_scale`."""
+        assert self.segnet is not None
+        logits = self.segnet(_nhwc(preprocess.rescale(img, self.cfg.seg_scale)))
+        return logits, torch.softmax(logits, dim=1)
+
     def dis_flow_input(self, flow_px: Tensor) -> Tensor:
         """DIS flow (N, H, W, 2) in camera pixels to the backbone's flow channels."""
         return self._knocked("flow", self._stable(preprocess.flow(flow_px, self.cfg)))
 
-    def _fuses_upsampling(self, probs: Tensor, size: torch.Size) -> bool:
-        """Whether the segmentation's 2x upsampling can go into the base backbone's first
-        convolution (`upsampled_conv`): the base backbone at full input size, maps of exactly
-        half that size, nothing knocked out."""
+    def folds_upsampling(self) -> bool:
+        """Whether the segmentation's 2x upsampling goes into the base backbone's first
+        convolution (`upsampled_conv`): the base backbone at full input size, SegNet's maps
+        (the size of its input) exactly half that size, nothing knocked out. Then `encode` is
+        `features_folded(first_conv_part([image, flow]), probs)`, which a streaming caller
+        may compute in those pieces, the first part on the flow's thread."""
+        size = (self.cfg.input_height, self.cfg.input_width)
         return (
-            self.fuse_upsampling
+            self.segnet is not None
+            and self.fuse_upsampling
             and self.cfg.backbone == "base"
             and self.cfg.backbone_input_scale == 1.0
             and not self.knockout
             and _is_5x5_stride_2(self.backbone.net.blocks[0].conv)
-            and tuple(probs.shape[-2:]) == (size[0] // 2, size[1] // 2)
+            and preprocess.scaled_size(size, self.cfg.seg_scale) == (size[0] // 2, size[1] // 2)
             and size[0] % 2 == 0
             and size[1] % 2 == 0
         )
 
-    def _backbone_upsampling(self, parts: list[Tensor], probs: Tensor) -> Tensor:
+    def first_conv_part(self, parts: list[Tensor]) -> Tensor:
+        """The backbone's first convolution of the image and flow channels alone (bias
+        included); `features_folded` adds the segmentation's share."""
+        first = self.backbone.net.blocks[0].conv
+        others, _ = self._split_first_conv(first.weight, schemas.NUM_CLASSES)
+        return F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.bias, stride=2)
+
+    def features_folded(self, first_part: Tensor, probs: Tensor) -> Tensor:
         """The backbone on cat(image, upsample(probs), flow) without making the upsampled
         maps: the first convolution is linear in its input channels, so it is the convolution
-        of image and flow plus `upsampled_conv` of the half-size probabilities (the same
-        numbers to float rounding; no full-size maps, their gradient taken at half size)."""
+        of image and flow (`first_part`) plus `upsampled_conv` of the half-size probabilities
+        (the same numbers to float rounding; no full-size maps, their gradient taken at half
+        size)."""
         net = self.backbone.net
         first = net.blocks[0]
-        others, folded = self._split_first_conv(first.conv.weight, probs.shape[1])
-        y = F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.conv.bias, stride=2)
-        y = y + folded_conv(_nhwc(probs), folded, y.shape[-2:])
+        _, folded = self._split_first_conv(first.conv.weight, probs.shape[1])
+        y = first_part + folded_conv(_nhwc(probs), folded, first_part.shape[-2:])
         h = first.finish(y)
         for block in net.blocks[1:]:
             h = block(h)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -187,6 +187,8 @@ class Policy:
         frame = np.ascontiguousarray(frame_rgb)
         x = torch.from_numpy(frame)[None].to(self.device)
         prev_frame, self._prev = self._prev, frame
+        if self._dis is not None and self.model.folds_upsampling():
+            return self._encode_in_parts(x, prev_frame, frame)
         if self._dis is not None:
             flow = self._flow_worker().submit(self._dis_flow_input, prev_frame, frame)
             return self.model.encode(x, flow_input=flow.result)["features"][0]
@@ -195,6 +197,28 @@ class Policy:
             before = prev_frame if prev_frame is not None else frame
             prev = torch.from_numpy(before)[None].to(self.device)
         return self.model.encode(x, None, prev)["features"][0]
+
+    def _encode_in_parts(self, x: Tensor, prev: np.ndarray | None, frame: np.ndarray) -> Tensor:
+        """`encode` as `ATN.folds_upsampling` splits it: the flow thread makes the flow and
+        then the backbone's first convolution of image and flow, while this one makes the
+        image and SegNet's maps (the same numbers, a fifth less work on this thread)."""
+        image: Future[Tensor] = Future()
+        first = self._flow_worker().submit(self._first_conv_part, prev, frame, image)
+        try:
+            img = self.model.image_input(x)
+        except BaseException:
+            image.cancel()  # the flow thread is not left waiting
+            raise
+        image.set_result(img)
+        _, probs = self.model.segment(img)
+        return self.model.features_folded(first.result(), probs)[0]
+
+    @torch.inference_mode()  # per thread: the flow thread's own
+    def _first_conv_part(
+        self, prev: np.ndarray | None, frame: np.ndarray, image: Future[Tensor]
+    ) -> Tensor:
+        flow = self._dis_flow_input(prev, frame)
+        return self.model.first_conv_part([image.result(), flow])
 
     def _flow_worker(self) -> ThreadPoolExecutor:
         """The thread that makes each frame's flow (DIS, then resized and stabilised) while

@@ -86,8 +86,15 @@ def rescale(x: Tensor, scale: float) -> Tensor:
     """(N, C, h, w) scaled by `scale`, antialiased when shrinking."""
     if scale == 1.0:
         return x
-    size = (max(1, round(x.shape[-2] * scale)), max(1, round(x.shape[-1] * scale)))
+    size = scaled_size(tuple(x.shape[-2:]), scale)
     return F.interpolate(x, size=size, mode="bilinear", antialias=scale < 1.0)
+
+
+def scaled_size(size: tuple[int, ...], scale: float) -> tuple[int, int]:
+    """The (h, w) `rescale` gives maps of `size`."""
+    if scale == 1.0:
+        return int(size[0]), int(size[1])
+    return max(1, round(size[0] * scale)), max(1, round(size[1] * scale))
 
 
 def kinematics_vector(

@@ -13,17 +13,22 @@ wall time between the two, per policy:
   again, batch norms as trained.
 
 The ATN's targets (issue 18) are for a machine at load ~1: policy p99 <= 10 ms and round trip
-p99 <= 12 ms; at load 5, policy p99 <= 25 ms.
+p99 <= 12 ms; at load 5, policy p99 <= 25 ms. `--busy 4` makes that load itself: four
+processes spinning on the CPU beside the benchmark while it measures (the load average, a
+minute's mean, climbs behind them; the verdict goes by the count). Without it the load-1
+targets are judged, unless the load average is 2 or more.
 
-    .venv/bin/python benchmarks/drive_latency.py [--frames 300] [--threads 1] [--nvidia-run R]
-        [--atn-run R]
+    .venv/bin/python benchmarks/drive_latency.py [--frames 300] [--threads 1] [--busy 4]
+        [--nvidia-run R] [--atn-run R]
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -104,13 +109,33 @@ def load_average() -> str:
     return ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def atn_verdict(policy_p99: float, round_trip_p99: float) -> str:
-    """The ATN's targets, judged against the load the machine had."""
-    load = os.getloadavg()[0]
-    if load >= 3:
+@contextlib.contextmanager
+def busy_processes(n: int):
+    """n processes spinning in Python beside the benchmark (`--busy`), stopped on the way out."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        time.sleep(1.0 if n else 0.0)  # running, not still starting
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait()
+
+
+def atn_verdict(policy_p99: float, round_trip_p99: float, busy: int) -> str:
+    """The ATN's targets: at load 5 with four busy processes of `--busy` beside it; at load
+    ~1 otherwise, unless the load average says the machine is busy with something else (it
+    lags by a minute: a run just after a loaded one waits for it to fall)."""
+    if busy >= 4:
         ok = policy_p99 <= ATN_POLICY_P99_LOADED_MS
         return f"target at load 5: policy p99 <= {ATN_POLICY_P99_LOADED_MS:.0f} ms: " + (
             "met" if ok else "MISSED"
+        )
+    if busy or os.getloadavg()[0] >= 2:
+        return (
+            f"load average {os.getloadavg()[0]:.1f}: no target judged (run it idle, or with "
+            "--busy 4 for the load-5 target)"
         )
     ok = policy_p99 <= ATN_POLICY_P99_MS and round_trip_p99 <= ATN_ROUND_TRIP_P99_MS
     return (
@@ -157,7 +182,12 @@ def main() -> None:
     ap.add_argument("--nvidia-run", type=Path)
     ap.add_argument("--atn-run", type=Path)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (drive's default: 1)")
+    ap.add_argument(
+        "--busy", type=int, default=0, help="processes spinning beside it (4: the load-5 target)"
+    )
     args = ap.parse_args()
+    if args.busy < 0:
+        ap.error("--busy must be >= 0")
     from atn_model.policy import set_threads
 
     set_threads(args.threads)
@@ -173,6 +203,15 @@ def main() -> None:
         f"machine: {os.cpu_count()} cpus, load average before {load_average()}; speed probe "
         f"(machine_speed.py) {python_loop_ms():.0f} ms"
     )
+    with busy_processes(args.busy):
+        if args.busy:
+            print(f"{args.busy} busy processes (while True: pass) beside it while it measures")
+        measure(args, frames)
+    print(f"load average after {load_average()}; speed probe {python_loop_ms():.0f} ms")
+
+
+def measure(args: argparse.Namespace, frames: list[str]) -> None:
+    """The table: each policy's round trips and own compute times."""
     rows = [("floor", floor_policy, "constant 0, never looks at the frame")]
     for kind, run in (("nvidia", args.nvidia_run), ("atn", args.atn_run)):
         policy, note = model_policy(kind, run)
@@ -190,13 +229,12 @@ def main() -> None:
         ratio = p99 / BUDGET_MS
         verdict = "within budget" if ratio <= 1 else "OVER budget"
         if name == "atn":
-            verdict += "; " + atn_verdict(pol99, p99)
+            verdict += "; " + atn_verdict(pol99, p99, args.busy)
         print(
             f"{name:<10} {p50:8.2f} {p99:10.2f} {pol50:10.2f} {pol99:10.2f} {ratio:10.3f}  "
             f"{note}; {verdict}"
         )
     print(f"budget: {BUDGET_MS:.0f} ms per exchange (20 Hz); ratio = p99 / budget, <= 1 passes")
-    print(f"load average after {load_average()}; speed probe {python_loop_ms():.0f} ms")
 
 
 if __name__ == "__main__":

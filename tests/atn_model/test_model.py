@@ -286,7 +286,8 @@ def test_segmentation_upsampling_folded_into_the_first_convolution_changes_nothi
     hook.remove()
     assert counted == []  # the fused path went round the backbone's own forward
     resnet = ATN(ModelConfig(backbone="resnet")).eval()
-    assert not resnet._fuses_upsampling(torch.zeros(1, 10, 33, 100), torch.Size((66, 200)))
+    assert not resnet.folds_upsampling()
+    assert not ATN(ModelConfig(seg_scale=0.25)).folds_upsampling()
 
 
 def test_folded_first_convolution_kept_only_while_its_weights_stay():

@@ -113,14 +113,16 @@ def test_threads_must_be_positive(bad):
 
 
 def test_flow_made_on_its_own_thread_is_the_flow_evaluation_uses():
-    """The policy makes each frame's DIS flow on a second thread while SegNet runs: the
-    features are those of `encode` given the flow between the same frames, zero flow for the
-    first frame after a reset."""
+    """The policy makes each frame's DIS flow, and the backbone's first convolution of image
+    and flow, on a second thread while SegNet runs: the features are those of `encode` given
+    the flow between the same frames (zero flow for the first frame after a reset), bit for
+    bit."""
     from atn_data.flow import DisFlow
 
     cfg = CONFIGS["atn-base"]
     model = _model(cfg)
     policy, dis = Policy(model, cfg, cached=True), DisFlow()
+    assert model.folds_upsampling()  # the default ATN: encoded in parts
     frames = _frames(4)
     with torch.inference_mode():
         for i, frame in enumerate(frames):
@@ -130,4 +132,4 @@ def test_flow_made_on_its_own_thread_is_the_flow_evaluation_uses():
             flow = np.zeros((160, 320, 2), np.float32) if i in (0, 2) else dis(frames[i - 1], frame)
             x = torch.from_numpy(frame)[None]
             want = model.encode(x, torch.from_numpy(flow)[None])["features"][0]
-            torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-6)
+            torch.testing.assert_close(got, want, rtol=0, atol=0)  # the same numbers
