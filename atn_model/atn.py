@@ -162,8 +162,9 @@ class ATN(nn.Module):
     def first_conv_part(self, parts: list[Tensor]) -> Tensor:
         """The backbone's first convolution of the image and flow channels alone (bias
         included); `features_folded` adds the segmentation's share."""
+        assert self.segnet is not None
         first = self.backbone.net.blocks[0].conv
-        others, _ = self._split_first_conv(first.weight, schemas.NUM_CLASSES)
+        others, _ = self._split_first_conv(first.weight, self.segnet.num_classes)
         return F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.bias, stride=2)
 
     def features_folded(self, first_part: Tensor, probs: Tensor) -> Tensor:

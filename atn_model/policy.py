@@ -144,8 +144,9 @@ class Policy:
     """A trained run as a stateful callable; `reset()` between drives.
 
     `fused`: the policy runs its own copy of the model with batch norms folded into the
-    convolutions (`atn_model.fused`), about a fifth less CPU a frame; the same angles to float
-    rounding. Off by default, so closed-loop evaluation keeps the numbers it has always had."""
+    convolutions (`atn_model.fused`), about a tenth less CPU a frame at batch 1; the same
+    angles to float rounding. Off by default, so closed-loop evaluation keeps the numbers it
+    has always had."""
 
     def __init__(
         self,
@@ -201,7 +202,8 @@ class Policy:
     def _encode_in_parts(self, x: Tensor, prev: np.ndarray | None, frame: np.ndarray) -> Tensor:
         """`encode` as `ATN.folds_upsampling` splits it: the flow thread makes the flow and
         then the backbone's first convolution of image and flow, while this one makes the
-        image and SegNet's maps (the same numbers, a fifth less work on this thread)."""
+        image and SegNet's maps (the same numbers; about 0.3 ms a frame off this thread,
+        which was the longer of the two)."""
         image: Future[Tensor] = Future()
         first = self._flow_worker().submit(self._first_conv_part, prev, frame, image)
         try:
