@@ -1,7 +1,7 @@
 """A trained model made ready for one frame at a time (`drive`, `simulate`): a copy with each
 batch norm folded into the convolution before it and the convolutions' weights stored as their
-channels-last inputs are. The same angles to float rounding, not the same bits, so evaluation
-keeps the model as trained."""
+channels-last inputs are (torch otherwise reorders them on every call). The same angles to
+float rounding, not the same bits, so evaluation keeps the model as trained."""
 
 from __future__ import annotations
 
@@ -17,17 +17,25 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 _NAMED_PAIRS = (("conv", "bn"), ("conv1", "bn1"), ("conv2", "bn2"))
 
 
+# Input channels up to which `InferenceConv2d` takes oneDNN whatever the map's size.
+ONEDNN_MAX_IN_CHANNELS = 4
+
+
 class InferenceConv2d(nn.Conv2d):
-    """A convolution that runs on oneDNN whatever its size, on the CPU without gradients.
+    """A convolution that runs on oneDNN when it has few input channels, on the CPU without
+    gradients; torch's own choice otherwise.
 
     torch sends a 3x3 convolution of a small input (<= 20480 values) to its im2col path, as
-    "for some case, native is faster"; on SegNet's and the backbone's small channels-last maps
-    at batch 1 oneDNN took a third less time (measured: `benchmarks/drive_latency.py`)."""
+    "for some case, native is faster". With 3 input channels it is not: SegNet's first
+    convolution took 150 us there against 64 on oneDNN. On its other small channels-last maps
+    (8-64 channels) the im2col path was the faster, 22-63 us against 53-71 (batch 1, one
+    thread, 2026-12-19), so those stay with torch."""
 
     def _conv_forward(self, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
         if (
             x.device.type == "cpu"
             and x.dtype == torch.float32
+            and self.in_channels <= ONEDNN_MAX_IN_CHANNELS
             and self.padding_mode == "zeros"
             and isinstance(self.padding, tuple)
             and torch.backends.mkldnn.is_available()

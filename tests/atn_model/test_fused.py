@@ -1,6 +1,6 @@
-"""The inference copy `drive` runs (batch norms folded into the convolutions, oneDNN for every
-convolution) gives the trained model's features and angles to float rounding, and leaves the
-trained model as it was."""
+"""The inference copy `drive` runs (batch norms folded into the convolutions, channels-last
+weights, oneDNN for the convolutions of few input channels) gives the trained model's features
+and angles to float rounding, and leaves the trained model as it was."""
 
 from __future__ import annotations
 
@@ -73,11 +73,12 @@ def test_fusing_a_model_in_training_mode_is_refused():
         fused_for_inference(model)
 
 
+@pytest.mark.parametrize("channels", [3, 16])  # oneDNN, torch's own choice
 @pytest.mark.parametrize("size", [(8, 25), (33, 100)])  # below and above torch's own cut
-def test_inference_conv_is_the_convolution(size):
+def test_inference_conv_is_the_convolution(size, channels):
     torch.manual_seed(seed(1))
-    conv = InferenceConv2d(16, 8, 3, padding=1)
-    x = torch.randn(1, 16, *size).contiguous(memory_format=torch.channels_last)
+    conv = InferenceConv2d(channels, 8, 3, padding=1)
+    x = torch.randn(1, channels, *size).contiguous(memory_format=torch.channels_last)
     want = F.conv2d(x, conv.weight, conv.bias, padding=1)
     with torch.inference_mode():
         torch.testing.assert_close(conv(x), want, rtol=1e-5, atol=1e-5)
