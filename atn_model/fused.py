@@ -8,7 +8,6 @@ from __future__ import annotations
 import copy
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
@@ -44,7 +43,7 @@ class InferenceConv2d(nn.Conv2d):
             return torch.ops.aten.mkldnn_convolution(
                 x, weight, bias, self.padding, self.stride, self.dilation, self.groups
             )
-        return F.conv2d(x, weight, bias, self.stride, self.padding, self.dilation, self.groups)
+        return super()._conv_forward(x, weight, bias)
 
 
 def fused_for_inference(model: nn.Module) -> nn.Module:

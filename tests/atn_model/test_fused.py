@@ -86,3 +86,21 @@ def test_inference_conv_is_the_convolution(size, channels):
     x.requires_grad_(True)
     conv(x).sum().backward()
     assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_padding_modes_and_sequential_pairs_survive_the_fusing():
+    """A conv padded by reflection, its batch norm after it in a Sequential: folded, the
+    norm gone, the padding still reflection (torch's own path, not oneDNN's zeros)."""
+    torch.manual_seed(seed(2))
+    net = nn.Sequential(
+        nn.Conv2d(3, 4, 3, padding=1, padding_mode="reflect"), nn.BatchNorm2d(4), nn.ReLU()
+    )
+    with torch.no_grad():
+        net[1].running_mean.uniform_(-1, 1)
+        net[1].running_var.uniform_(0.5, 2.0)
+    net.eval()
+    fused = fused_for_inference(net)
+    assert [type(m) for m in fused] == [InferenceConv2d, nn.ReLU]
+    x = torch.randn(1, 3, 9, 11).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        torch.testing.assert_close(fused(x), net(x), rtol=1e-5, atol=1e-5)
