@@ -49,7 +49,7 @@ class ATN(nn.Module):
         # The segmentation's upsampling folded into the backbone's first convolution where it
         # can be (`upsampled_conv`); False computes it as written (the tests compare the two).
         self.fuse_upsampling = True
-        self._first_conv_cache: tuple[tuple | None, tuple[Tensor, Tensor] | None] = (None, None)
+        self._first_conv_cache: dict[str, tuple[tuple, Tensor]] = {}  # `_first_conv_weight`
         self.segnet_frozen = False  # `freeze_segnet`: SegNet stays in eval mode while training
         self.register_buffer("kin_center", torch.tensor(self.norm.kin_center), persistent=False)
         self.register_buffer("kin_scale", torch.tensor(self.norm.kin_scale), persistent=False)
@@ -164,7 +164,7 @@ class ATN(nn.Module):
         included); `features_folded` adds the segmentation's share."""
         assert self.segnet is not None
         first = self.backbone.net.blocks[0].conv
-        others, _ = self._split_first_conv(first.weight, self.segnet.num_classes)
+        others = self._first_conv_weight("others", first.weight, self.segnet.num_classes)
         return F.conv2d(_nhwc(torch.cat(parts, dim=1)), others, first.bias, stride=2)
 
     def features_folded(self, first_part: Tensor, probs: Tensor) -> Tensor:
@@ -175,25 +175,29 @@ class ATN(nn.Module):
         size)."""
         net = self.backbone.net
         first = net.blocks[0]
-        _, folded = self._split_first_conv(first.conv.weight, probs.shape[1])
+        folded = self._first_conv_weight("folded", first.conv.weight, probs.shape[1])
         y = first_part + folded_conv(_nhwc(probs), folded, first_part.shape[-2:])
         h = first.finish(y)
         for block in net.blocks[1:]:
             h = block(h)
         return self.backbone.pool(h).flatten(1)
 
-    def _split_first_conv(self, weight: Tensor, classes: int) -> tuple[Tensor, Tensor]:
-        """The first convolution's weights for image and flow, and those of the probabilities
-        folded with the upsampling. Without gradients (inference) they are kept until the
-        weights change: at batch 1 making them took a fifth of the backbone's time."""
+    def _first_conv_weight(self, part: str, weight: Tensor, classes: int) -> Tensor:
+        """The first convolution's weights for image and flow ("others"), or those of the
+        probabilities folded with the upsampling ("folded"). Without gradients (inference)
+        each is kept until the weights change: at batch 1 making them took a fifth of the
+        backbone's time."""
         key = (weight.data_ptr(), weight._version, classes)
-        if not torch.is_grad_enabled() and self._first_conv_cache[0] == key:
-            return self._first_conv_cache[1]
-        others = torch.cat([weight[:, :3], weight[:, 3 + classes :]], dim=1)
-        split = others, fold_upsampling(weight[:, 3 : 3 + classes])
+        kept = self._first_conv_cache.get(part)
+        if not torch.is_grad_enabled() and kept is not None and kept[0] == key:
+            return kept[1]
+        if part == "others":
+            made = torch.cat([weight[:, :3], weight[:, 3 + classes :]], dim=1)
+        else:
+            made = fold_upsampling(weight[:, 3 : 3 + classes])
         if not torch.is_grad_enabled():
-            self._first_conv_cache = (key, split)
-        return split
+            self._first_conv_cache[part] = (key, made)
+        return made
 
     def _stable(self, flow: Tensor) -> Tensor:
         return preprocess.stabilise(flow) if self.cfg.flow_stabilise else flow

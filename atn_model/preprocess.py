@@ -22,12 +22,18 @@ def _crop(x: Tensor, cfg: ModelConfig) -> Tensor:
     return x[..., cfg.crop_top : height - cfg.crop_bottom, :]
 
 
+def _cropped_nchw(x: Tensor, cfg: ModelConfig) -> Tensor:
+    """Rows [crop_top, H - crop_bottom) of (N, H, W, C) as a contiguous float (N, C, h, w):
+    cropped before converting (less to do), and contiguous before the resize that follows,
+    which on strided input took 1.5x as long (CPU)."""
+    height = x.shape[1]
+    x = x[:, cfg.crop_top : height - cfg.crop_bottom]
+    return x.permute(0, 3, 1, 2).contiguous().float()
+
+
 def images(frames: Tensor, cfg: ModelConfig, imagenet: bool = False) -> Tensor:
     """uint8 (N, H, W, 3) RGB to float (N, 3, h, w), [-1, 1] or ImageNet-normalised."""
-    height = frames.shape[1]
-    x = frames[:, cfg.crop_top : height - cfg.crop_bottom]  # crop before converting: less to do
-    # Made contiguous before the resize, which on strided input took 1.5x as long (CPU).
-    x = x.permute(0, 3, 1, 2).contiguous().float().div_(255.0)
+    x = _cropped_nchw(frames, cfg).div_(255.0)
     x = F.interpolate(x, size=(cfg.input_height, cfg.input_width), mode="bilinear", antialias=True)
     if imagenet:
         mean = x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
@@ -38,9 +44,7 @@ def images(frames: Tensor, cfg: ModelConfig, imagenet: bool = False) -> Tensor:
 
 def flow(flow_px: Tensor, cfg: ModelConfig) -> Tensor:
     """float (N, H, W, 2) flow in camera pixels to (N, 2, h, w) in input pixels / flow_scale_px."""
-    height = flow_px.shape[1]
-    x = flow_px[:, cfg.crop_top : height - cfg.crop_bottom]
-    x = x.permute(0, 3, 1, 2).contiguous().float()  # contiguous: as in `images`
+    x = _cropped_nchw(flow_px, cfg)
     src_h, src_w = x.shape[-2:]
     x = F.interpolate(x, size=(cfg.input_height, cfg.input_width), mode="bilinear", antialias=True)
     scale = x.new_tensor([cfg.input_width / src_w, cfg.input_height / src_h]).view(1, 2, 1, 1)

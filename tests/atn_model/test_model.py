@@ -298,13 +298,13 @@ def test_folded_first_convolution_kept_only_while_its_weights_stay():
     b = batch(cfg, b=2, base=5)
     with torch.no_grad():
         net(b)
-        kept = net._first_conv_cache[1]
+        kept = net._first_conv_cache["folded"][1]
         assert kept is not None
         net(b)
-        assert net._first_conv_cache[1] is kept
+        assert net._first_conv_cache["folded"][1] is kept
         net.backbone.net.blocks[0].conv.weight.mul_(1.5)
         got = net(b)["steering"]
-        assert net._first_conv_cache[1] is not kept
+        assert net._first_conv_cache["folded"][1] is not kept
         net.fuse_upsampling = False
         want = net(b)["steering"]
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
