@@ -371,7 +371,7 @@ class ATN(nn.Module):
             prev_frames = frames[before]
         flow_px = batch.get("flow") if self.cfg.flow == "dis" else None
         enc = self.encode(pick(frames), None if flow_px is None else pick(flow_px), prev_frames)
-        feats = enc.pop("features")[inverse]
+        feats = rows_at(enc.pop("features"), inverse)
         enc["encoded"], enc["window_encoded"] = encoded, inverse
         return feats, enc
 
@@ -431,6 +431,14 @@ def _lstm_cell(lstm: nn.LSTM, projected: Tensor, h: Tensor, c: Tensor) -> tuple[
     c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
     h = torch.sigmoid(o) * torch.tanh(c)
     return h, c
+
+
+def rows_at(x: Tensor, index: Tensor) -> Tensor:
+    """`x[index]` for an integer tensor of row numbers, with a backward that repeats: indexing's
+    backward sums a row taken more than once (a frame in several windows) on the CPU's threads
+    by atomic adds, in an order that changes from run to run on a busy machine; index_select's
+    sums them in index order."""
+    return x.index_select(0, index.flatten()).unflatten(0, index.shape)
 
 
 def _nhwc(x: Tensor) -> Tensor:

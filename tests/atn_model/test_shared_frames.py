@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from atn_data import runs
+from atn_model import atn
 from atn_model.config import ModelConfig, TrainConfig
 from atn_model.models import build_model
 from atn_model.train import (
@@ -88,6 +89,46 @@ def test_each_frame_of_a_run_batch_goes_through_the_network_once(shards):
     assert seen == [20, 20]  # 2 runs x (8 + 2) frames, not 16 windows x 3
     assert out["steering"].shape == (16, 3) and out["seg_logits"].shape[0] == 20
     losses(out, batch, mcfg, tcfg)["loss"].backward()
+
+
+def test_a_frame_in_several_windows_sums_their_gradients_in_window_order(shards, monkeypatch):
+    """A shared frame's feature gradient is its windows' added in window order, bit for bit, on
+    two threads and a batch big enough for torch to share the sum between them: indexing's
+    backward added them by atomic adds, in an order a busy machine changed, so that training
+    did not repeat its bytes."""
+    mcfg, tcfg = ModelConfig(), TrainConfig(seed=seed(0))
+    ds = open_split(shards, "train", mcfg, tcfg, augment=False)
+    model = build_model(mcfg).train()
+    pooled, gathered = [], []
+
+    def watch_pooled(module, inputs, output):
+        output.register_hook(pooled.append)
+
+    rows_at = atn.rows_at
+
+    def watched_rows_at(x, index):
+        rows = rows_at(x, index)
+        rows.register_hook(gathered.append)
+        return rows
+
+    model.backbone.pool.register_forward_hook(watch_pooled)
+    monkeypatch.setattr("atn_model.atn.rows_at", watched_rows_at)
+    # 16 windows of 3 frames; the second run's frames on both sides of the middle row, where
+    # torch's two threads would split the sum
+    batch = _tensors(ds.run_batch([(0, 6), (40, 10)]))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        out = model(batch, rollout=True)
+        losses(out, batch, mcfg, tcfg)["loss"].backward()
+    finally:
+        torch.set_num_threads(threads)
+    per_window = gathered[0].flatten(0, 1)
+    assert per_window.numel() > 32768  # torch's grain: past it, the sum is shared out
+    want = torch.zeros_like(pooled[0].flatten(1))
+    for i, frame in enumerate(out["window_encoded"].flatten().tolist()):
+        want[frame] += per_window[i]
+    assert torch.equal(pooled[0].flatten(1), want)
 
 
 def _counts(layout, n):
