@@ -203,7 +203,7 @@ class Policy:
         """`encode` as `ATN.folds_upsampling` splits it: the flow thread makes the flow and
         then the backbone's first convolution of image and flow, while this one makes the
         image and SegNet's maps (the same numbers; about 0.3 ms a frame off this thread,
-        which was the longer of the two)."""
+        the longer of the two near idle; at load 5 the flow thread is)."""
         image: Future[Tensor] = Future()
         first = self._flow_worker().submit(self._first_conv_part, prev, frame, image)
         try:

@@ -31,6 +31,7 @@ from atn_data.shard_set import ShardSet, segment_bounds
 from atn_data.windows import WindowDataset
 from atn_model import checkpoint as ckpt
 from atn_model import cpu_memory, preprocess, reproducibility
+from atn_model.atn import rows_at
 from atn_model.backbones import count_params
 from atn_model.config import (
     DEFAULT_SIDE_CAMERAS_DEG,
@@ -229,7 +230,7 @@ def losses(
         target = preprocess.labels(labels, mcfg, logits.shape[-2:])
         per_frame = F.cross_entropy(logits, target, reduction="none").mean(dim=(1, 2))
         if shared:
-            per_frame = per_frame[out["window_encoded"]].flatten()
+            per_frame = rows_at(per_frame, out["window_encoded"]).flatten()
             mask = frame_mask[out["encoded"]][out["window_encoded"]].flatten()
         else:
             mask = batch["labels_mask"][:, -w:].flatten()
@@ -238,7 +239,7 @@ def losses(
         if shared:
             target = preprocess.flow(batch["flow"][out["encoded"]], mcfg)
             per_frame = (out["flow"] - target).norm(dim=1).mean(dim=(1, 2))
-            flow = per_frame[out["window_encoded"]].mean()
+            flow = rows_at(per_frame, out["window_encoded"]).mean()
         else:
             target = preprocess.flow(batch["flow"][:, -w:].flatten(0, 1), mcfg)
             flow = (out["flow"] - target).norm(dim=1).mean()
