@@ -42,7 +42,7 @@ LINCOLN_MKZ_STEER_RATIO = 14.8
 
 # -- the built-in sample ----------------------------------------------------------------------
 
-SAMPLE_PRESET_MINUTES = {"demo": 12.0, "benchmark": 36.0}
+SAMPLE_PRESET_MINUTES = {"demo": 16.0, "benchmark": 61.5}
 """Minutes of driving in each preset of `atn-data sample` (atn_sim.sample.PRESETS holds the
 rest of each preset); here so that `sample --help` need not load the simulator."""
 

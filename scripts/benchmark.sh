@@ -16,7 +16,7 @@ shift || true
 
 step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
 
-step "1/5 benchmark sample: 24 desert laps by six drivers, long suburb and mountain test drives, 8 Comma clips"
+step "1/5 benchmark sample: 24 desert laps by six drivers, 10 minutes of test driving per test track by four drivers, validation roads, 8 Comma clips"
 [ -f "$OUT/sample/sample.json" ] || $A sample --preset benchmark --out "$OUT/sample"
 
 step "2/5 import to MCAP"
@@ -24,8 +24,12 @@ $A -q import "$OUT/sample/udacity" "$OUT/sample/comma" --out "$OUT/recordings" -
 
 step "3/5 curate: train on the desert, test on suburb and mountain; Comma by whole clips"
 [ -f "$OUT/shards-sim/manifest.parquet" ] ||
-  $A -q curate "$OUT"/recordings/{desert,suburb,mountain}-*.mcap --out "$OUT/shards-sim" \
-    --min-speed 10 --test-clips 'suburb-*,mountain-*'
+  $A -q curate "$OUT"/recordings/{desert,suburb-test,mountain-test}-*.mcap --out "$OUT/shards-sim" \
+    --min-speed 10 --test-clips '*-test-*'
+# The validation roads, all in test: what every choice of the benchmark is judged on.
+[ -f "$OUT/shards-val/manifest.parquet" ] ||
+  $A -q curate "$OUT"/recordings/*-val-*.mcap --out "$OUT/shards-val" --min-speed 10 \
+    --test-clips '*-val-*'
 [ -f "$OUT/shards-comma/manifest.parquet" ] ||
   $A -q curate "$OUT"/recordings/2016-*.mcap --out "$OUT/shards-comma" --min-speed 10 \
     --max-steer-deg 500

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job end to end on the built-in sample data, the way a user runs it:
 #   sample -> import -> curate (simulator and Comma sets apart) -> train and evaluate a small
-#   ATN and the NVIDIA baseline on each -> print the comparison -> save an .rrd to look at.
+#   ATN (started from the pretrained SegNet and backbone in weights/) and the NVIDIA baseline
+#   on each -> print the comparison -> save an .rrd to look at.
 # Outputs go to ./demo (or $1). Re-running skips what is already done; delete the folder to
 # start over.
 set -euo pipefail
@@ -22,8 +23,8 @@ $A info "$OUT/recordings/suburb-test-1.mcap"
 
 step "3/5 curate: train on the desert, test on suburb and mountain; Comma by whole clips"
 [ -f "$OUT/shards-sim/manifest.parquet" ] ||
-  $A curate "$OUT"/recordings/{desert,suburb,mountain}-*.mcap --out "$OUT/shards-sim" \
-    --min-speed 10 --test-clips 'suburb-*,mountain-*'
+  $A curate "$OUT"/recordings/{desert,suburb-test,mountain-test}-*.mcap --out "$OUT/shards-sim" \
+    --min-speed 10 --test-clips '*-test-*'
 if [ -f "$OUT/shards-comma/manifest.parquet" ]; then
   cat "$OUT/shards-comma/summary.txt"  # curated on an earlier run: show what it kept
 else

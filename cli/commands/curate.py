@@ -259,7 +259,7 @@ def curate_cmd(
     An --out folder holding a result of other inputs or options is kept unless --overwrite;
     the same inputs and options again are curated again (the recordings may have changed).
 
-    Example: atn-data curate rec/ --out shards --min-speed 10 --test-clips 'suburb-*,mountain-*'
+    Example: atn-data curate rec/ --out shards --min-speed 10 --test-clips '*-test-*'
 
     Recordings of different cars (Comma's wheel angles, the simulator's road-wheel angles)
     curate together with --steering-frame curvature; a recording of an unknown car is one

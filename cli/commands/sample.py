@@ -25,8 +25,8 @@ def sample(
             "--preset",
             help=f"demo ({PRESET_MINUTES['demo']:g} minutes of driving: the main command in "
             f"minutes) or benchmark ({PRESET_MINUTES['benchmark']:g} minutes, twice the laps per "
-            "driver, eight Comma clips: for `ablate --preset "
-            "benchmark`).",
+            "driver, ten minutes of test driving per test track, eight Comma clips: for "
+            "`ablate --preset benchmark`).",
         ),
     ] = "demo",
     minutes: Annotated[

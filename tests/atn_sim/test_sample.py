@@ -15,20 +15,25 @@ from atn_data.layout import CAMERA_FRONT, KINEMATICS, LABELS, STEERING
 from atn_data.reader import RecordingReader
 from atn_sim.record_comma import CommaClip, _record
 from atn_sim.record_udacity import drive
-from atn_sim.sample import DEFAULT_MINUTES, plan_sample
+from atn_sim.sample import DEFAULT_MINUTES, VAL_ROAD_OFFSET, plan_sample
 from atn_sim.track import make_track
 from atn_sim.vehicle import WHEELBASE_M
 from schemas.constants import COMMA_STEER_RATIO
 from tests.fixtures.seeds import seed
 
 
-def test_plan_has_six_drivers_twice_on_desert_two_test_drives_and_comma_clips():
+def test_plan_has_six_drivers_twice_on_desert_test_and_validation_drives_and_comma_clips():
     plan = plan_sample(DEFAULT_MINUTES, seed=seed(0))
     names = [c.name for c in plan.udacity]
     assert names[:2] == ["desert-driver1-lap1", "desert-driver1-lap2"]
     assert sum(n.startswith("desert-driver") for n in names) == 12
     assert len({c.style for c in plan.udacity if c.track == "desert"}) == 6
-    assert "suburb-test-1" in names and "mountain-test-1" in names
+    for track in ("suburb", "mountain"):
+        tests = [c for c in plan.udacity if c.name.startswith(f"{track}-test-")]
+        vals = [c for c in plan.udacity if c.name.startswith(f"{track}-val-")]
+        assert len(tests) == 3 and len({c.style for c in tests}) == 3  # several drivers
+        assert {c.seed for c in tests} == {seed(0)} and {c.track for c in tests} == {track}
+        assert len(vals) == 2 and {c.seed for c in vals} == {seed(0) + VAL_ROAD_OFFSET}
     assert len(plan.comma) == 4
     assert sum(c.night for c in plan.comma) == 1 and sum(c.jam is not None for c in plan.comma) == 1
     for c in plan.comma:
@@ -43,23 +48,41 @@ def test_plan_has_six_drivers_twice_on_desert_two_test_drives_and_comma_clips():
     assert plan_sample(DEFAULT_MINUTES, seed=seed(1)) != plan
 
 
-def test_the_benchmark_preset_triples_the_driving_and_keeps_the_test_roads():
-    demo, bench = plan_sample(seed=seed(0)), plan_sample(seed=seed(0), preset="benchmark")
-    assert bench.preset == "benchmark" and bench.minutes == 3 * demo.minutes
+def test_the_benchmark_preset_holds_ten_minutes_of_test_driving_per_track():
+    bench = plan_sample(seed=seed(0), preset="benchmark")
+    assert bench.preset == "benchmark"
     laps = [c for c in bench.udacity if c.track == "desert"]
     assert len(laps) == 24 and len({c.style for c in laps}) == 6
     assert len({round(c.start_s) for c in laps}) == 24  # each lap its own stretch of desert
-    tests = {c.name: c for c in bench.udacity if c.track != "desert"}
-    assert set(tests) == {"suburb-test-1", "mountain-test-1"}
-    for c in demo.udacity:
-        if c.track != "desert":  # the same roads, three times as long
-            assert (tests[c.name].track, tests[c.name].seed) == (c.track, c.seed)
-            assert tests[c.name].duration_s == pytest.approx(3 * c.duration_s)
+    for track in ("suburb", "mountain"):
+        tests = [c for c in bench.udacity if c.name.startswith(f"{track}-test-")]
+        assert len({c.style for c in tests}) == len(tests) >= 4
+        assert sum(c.duration_s for c in tests) >= 600.0 - 1e-6
+        vals = [c for c in bench.udacity if c.name.startswith(f"{track}-val-")]
+        assert sum(c.duration_s for c in vals) >= 300.0 - 1e-6
+        assert {c.seed for c in vals}.isdisjoint({c.seed for c in tests})
     assert len(bench.comma) == 8 and sum(c.night for c in bench.comma) == 1
     assert sum(c.jam is not None for c in bench.comma) == 1
     assert len({c.name for c in bench.comma}) == 8
     with pytest.raises(ValueError, match="preset"):
         plan_sample(seed=0, preset="huge")
+
+
+def test_test_drives_go_through_the_curves_on_stretches_of_their_own():
+    """Test drives are placed on the most curved stretches of their road, most curved first,
+    each on a stretch of its own: the first is more curved than three in four stretches."""
+    plan = plan_sample(seed=seed(0))
+    for track in ("suburb", "mountain"):
+        drives = [c for c in plan.udacity if c.name.startswith(f"{track}-test-")]
+        kappa = np.abs(make_track(track, seed(0), length_m=9000.0).kappa)
+        span = int(drives[0].duration_s * float(np.mean(make_track(track, seed(0)).speed_mps)))
+        cum = np.concatenate([[0.0], np.cumsum(kappa)])
+        curv = [cum[int(c.start_s) + span] - cum[int(c.start_s)] for c in drives]
+        windows = cum[span:] - cum[:-span]
+        assert curv[0] > np.quantile(windows, 0.75), (curv, np.quantile(windows, 0.75))
+        assert curv == sorted(curv, reverse=True)
+        starts = sorted(c.start_s for c in drives)
+        assert all(b - a >= span for a, b in zip(starts, starts[1:], strict=False))
 
 
 def test_comma_clips_steer_through_bends(tmp_path):
@@ -128,7 +151,7 @@ def sample_dir(tmp_path_factory):
 
 def test_sample_writes_the_documented_layout(sample_dir):
     ud = sorted(p.name for p in (sample_dir / "udacity").iterdir())
-    assert len(ud) == 14 and "suburb-test-1" in ud
+    assert len(ud) == 22 and "suburb-test-1" in ud and "mountain-val-2" in ud
     for clip in (sample_dir / "udacity").iterdir():
         assert (clip / "driving_log.csv").is_file() and (clip / "ground_truth.csv").is_file()
         assert any((clip / "IMG").iterdir()) and any((clip / "LABELS").iterdir())
@@ -138,7 +161,7 @@ def test_sample_writes_the_documented_layout(sample_dir):
     with h5py.File(sample_dir / "comma" / "camera" / cams[0], "r") as f:
         assert f["X"].shape[1:] == (3, 160, 320)
     plan = json.loads((sample_dir / "sample.json").read_text())
-    assert plan["minutes"] == 0.4 and len(plan["udacity"]) == 14
+    assert plan["minutes"] == 0.4 and len(plan["udacity"]) == 22
     assert not [p for p in sample_dir.rglob(".*partial*")]
 
 
@@ -154,7 +177,7 @@ def test_sample_imports_through_the_importers(sample_dir, tmp_path, run_cli):
     res = run_cli("--quiet", "import", *clips, str(sample_dir / "comma"), "--out", rec)
     assert res.code == 0, res.err
     files = sorted(rec.glob("*.mcap"))
-    assert len(files) == 18
+    assert len(files) == 26
     with RecordingReader(rec / "suburb-test-1.mcap") as r:
         assert r.message_count(LABELS) == r.message_count(CAMERA_FRONT) > 0
         kin = next(m.value for m in r.messages([KINEMATICS]))
