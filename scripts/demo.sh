@@ -32,9 +32,10 @@ else
     --max-steer-deg 500
 fi
 
-step "4/5 train and evaluate NVIDIA's PilotNet and the ATN on both sets, print the comparison"
+step "4/5 train and evaluate PilotNet and the ATN (from weights/pretrain-base) on both sets"
 $A ablate --sim "$OUT/shards-sim" --comma "$OUT/shards-comma" --rows nvidia,base \
-  --epochs "$EPOCHS" --samples-per-epoch 1200 --closed-loop-km 0.5 --out "$OUT/compare"
+  --epochs "$EPOCHS" --samples-per-epoch 1200 --closed-loop-km 0.5 \
+  --init-from weights/pretrain-base --out "$OUT/compare"
 
 step "5/5 save what the ATN saw and predicted, with the curation decisions, for Rerun"
 $A view "$OUT/compare/runs/sim/base" "$OUT/shards-comma" --save "$OUT/sample.rrd"
