@@ -4,12 +4,17 @@ The floor is what any curation of these recordings must do: read every camera fr
 MCAP files and decode it as curate does to judge it (libjpeg's 1/8-scale greyscale decode, its
 mean luma), nothing else. Curate also matches the signals to the frames, judges, splits,
 balances, and copies the kept frames into shards, so its ratio to the floor says what all that
-costs on top of the decode it cannot skip. `--curate-args` passes options of `atn-data curate`
-(the newer curation features, when they are on: quality, duplicates, tags), so the same
-recordings give the ratio with and without them.
+costs on top of the decode it cannot skip.
+
+Curate runs up to three ways in the same rounds, each against the same floor: as it was before
+its newer features (duplicates, quality faults, tags; `--before`, the commit their work started
+from, extracted from git, as those features cannot be switched off), as it is with its default
+options, and as it is with `--curate-args` on top (by default the features' options that are
+off unless asked for), so one run prints the ratio without the features and with them.
 
     .venv/bin/python benchmarks/curate_speed.py [--clips 4] [--frames 1500] [--repeat 3]
-        [--recordings DIR [--glob 'desert-*.mcap']] [--curate-args "--steering-frame curvature"]
+        [--recordings DIR [--glob 'desert-*.mcap']] [--curate-args "--drop-test-twins"]
+        [--before ec87961 | --before none]
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -30,6 +36,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 TARGET_FEATURES_RATIO = 1.3  # curate with the features on against curate without, wall
+# The commit the perceptual hashes, quality faults and tags branched from: curate without them.
+BEFORE_FEATURES = "ec87961"
+ALL_FEATURES = "--drop-test-twins --drop-blur"  # the features' options that are off by default
 
 SECTION_CPU = """
 import os, resource
@@ -130,17 +139,37 @@ def make_recordings(root: Path, clips: int, frames: int) -> list[Path]:
     return paths
 
 
-def _run(code: str, *args: str) -> dict:
+def _run(code: str, *args: str, root: Path = ROOT) -> dict:
     proc = subprocess.run(
         [sys.executable, "-c", code, *args],
         stdout=subprocess.PIPE,
         text=True,
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root)},
     )
     if proc.returncode != 0:
         raise SystemExit(f"benchmark child exited {proc.returncode}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def extract_revision(rev: str, dest: Path) -> str:
+    """The repository's tree at `rev` written under `dest` (git archive); its short hash."""
+    try:
+        short = subprocess.run(
+            ["git", "rev-parse", "--short", f"{rev}^{{commit}}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        archive = subprocess.run(
+            ["git", "archive", "--format=tar", short], cwd=ROOT, capture_output=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise SystemExit(f"--before {rev}: not a commit of this checkout ({exc})") from exc
+    dest.mkdir()
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+    return short
 
 
 def _median(runs: list[dict]) -> dict:
@@ -174,16 +203,27 @@ def main() -> None:
         "--glob", default="*.mcap", help="which files of --recordings (one steering frame)"
     )
     parser.add_argument(
-        "--curate-args", default="", help="extra `atn-data curate` options, quoted as one string"
+        "--curate-args",
+        default=ALL_FEATURES,
+        help="`atn-data curate` options of the third way, quoted as one string ('' for none)",
+    )
+    parser.add_argument(
+        "--before",
+        default=BEFORE_FEATURES,
+        help="curate as of this commit too, the features' absence ('none' to skip)",
     )
     args = parser.parse_args()
     sys.path.insert(0, str(HERE))
     from machine_speed import python_loop_ms
 
     extra = shlex.split(args.curate_args)
+    before = None if args.before.lower() == "none" else args.before
     probe_before, load_before = python_loop_ms(), os.getloadavg()[0]
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if before:
+            before = extract_revision(before, tmp / "before")
         if args.recordings:
             paths = sorted(args.recordings.glob(args.glob))
         else:
@@ -191,16 +231,21 @@ def main() -> None:
             paths = make_recordings(tmp / "rec", args.clips, args.frames)
         os.sync()
         names = json.dumps([str(p) for p in paths])
-        floors, plain, featured = [], [], []
+        floors, old, plain, featured = [], [], [], []
         for k in range(args.repeat):
             floors.append(_run(FLOOR, names, "/camera/front"))
+            if before:
+                code = str(tmp / "before")
+                old.append(
+                    _run(CURATE, names, str(tmp / f"old{k}"), "[]", code, root=tmp / "before")
+                )
             plain.append(_run(CURATE, names, str(tmp / f"plain{k}"), "[]", str(ROOT)))
             if extra:
                 featured.append(
                     _run(CURATE, names, str(tmp / f"feat{k}"), json.dumps(extra), str(ROOT))
                 )
     floor, cur = _median(floors), _median(plain)
-    print(f"processor: {processor()}, {os.cpu_count()} cores")
+    print(f"processor: {processor()}, {os.cpu_count()} cores; started {started}")
     print(
         f"recordings: {len(paths)}, {floor['frames']} frames"
         + ("" if args.recordings else f" (made: {args.clips} clips x {args.frames}, 15 Hz)")
@@ -210,24 +255,34 @@ def main() -> None:
     def line(name: str, side: dict) -> None:
         fps = side["frames"] / side["seconds"]
         us = side["section_cpu_s"] / side["frames"] * 1e6
-        print(f"{name:<44}: {fps:8.1f} frames/s, CPU {us:6.0f} us a frame")
+        wall = (side["seconds"] / side["frames"]) / (floor["seconds"] / floor["frames"])
+        cpu = (side["section_cpu_s"] / side["frames"]) / (floor["section_cpu_s"] / floor["frames"])
+        against = (
+            f"; against the floor: wall {wall:.2f}x, CPU {cpu:.2f}x" if side is not floor else ""
+        )
+        print(f"{name:<52}: {fps:8.1f} frames/s, CPU {us:6.0f} us a frame{against}")
+
+    def growth(name: str, side: dict, base: dict, judged: bool) -> None:
+        wall, cpu = side["seconds"] / base["seconds"], side["section_cpu_s"] / base["section_cpu_s"]
+        verdict = ""
+        if judged:
+            ok = wall <= TARGET_FEATURES_RATIO
+            verdict = f" (target <= {TARGET_FEATURES_RATIO}x wall): {'PASS' if ok else 'FAIL'}"
+        print(f"{name}: wall {wall:.2f}x, CPU {cpu:.2f}x{verdict}")
 
     line("floor (read frames + 1/8-scale greyscale decode)", floor)
-    line(f"curate (kept {cur['kept']} frames)", cur)
-    wall = (cur["seconds"] / cur["frames"]) / (floor["seconds"] / floor["frames"])
-    cpu = (cur["section_cpu_s"] / cur["frames"]) / (floor["section_cpu_s"] / floor["frames"])
-    print(f"ratio curate/floor: wall per frame {wall:.2f}x, CPU per frame {cpu:.2f}x")
+    if before:
+        line(f"curate before the features ({before}, kept {_median(old)['kept']})", _median(old))
+    line(f"curate now, default options (kept {cur['kept']})", cur)
     if extra:
         feat = _median(featured)
-        line(f"curate {args.curate_args}", feat)
-        fw = (feat["seconds"] / feat["frames"]) / (floor["seconds"] / floor["frames"])
-        fc = (feat["section_cpu_s"] / feat["frames"]) / (floor["section_cpu_s"] / floor["frames"])
-        grow = feat["seconds"] / cur["seconds"]
-        print(f"ratio curate {args.curate_args}/floor: wall per frame {fw:.2f}x, CPU {fc:.2f}x")
-        print(
-            f"with the options against without: wall {grow:.2f}x (target <= "
-            f"{TARGET_FEATURES_RATIO}x): {'PASS' if grow <= TARGET_FEATURES_RATIO else 'FAIL'}"
-        )
+        line(f"curate now {args.curate_args} (kept {feat['kept']})", feat)
+    if before:
+        growth("now against before the features, default options", cur, _median(old), not extra)
+        if extra:
+            growth(f"now {args.curate_args} against before the features", feat, _median(old), True)
+    elif extra:
+        growth(f"now {args.curate_args} against now's default options", feat, cur, True)
     print(
         f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after; speed probe "
         f"{probe_before:.0f} ms before, {python_loop_ms():.0f} ms after (machine_speed.py)"
