@@ -56,6 +56,7 @@ BUDGET_MS = 50.0
 ATN_POLICY_P99_MS = 10.0  # near idle
 ATN_ROUND_TRIP_P99_MS = 12.0
 ATN_TO_PILOTNET_P99 = 3.0  # under load: policy p99s of the same run
+PING_EVERY_S = 10.0  # between a client's engine pings (the server waits 30 s for one)
 IDLE_LOAD = 2.0  # a load average (one minute) below this, without --busy, counts as idle
 
 
@@ -168,6 +169,7 @@ class Served:
             f"ws://127.0.0.1:{self._srv.port}{URL_PATH}", suppress_origin=True, timeout=30
         )
         self._ws.recv(), self._ws.recv()  # OPEN, CONNECT
+        self._pinged = time.monotonic()
 
     def exchange(self, frame: str) -> None:
         """One telemetry event and its answer; the wall time between the two kept."""
@@ -179,13 +181,17 @@ class Served:
             raise RuntimeError(f"unexpected answer {answer[:60]}")
         self.ms.append(dt)
 
-    def ping(self) -> None:
-        """An engine PING and its PONG, untimed, as the simulator sends one every 25 s: the
-        server drops a client silent for 30 s, and an interleaved run takes longer."""
+    def keep_alive(self) -> None:
+        """An engine PING and its PONG when one is due, untimed, as the simulator sends them:
+        the server drops a client that has not pinged for 30 s, and an interleaved run (its
+        warm-up too, under load) takes longer than that."""
+        if time.monotonic() - self._pinged < PING_EVERY_S:
+            return
         self._ws.send(ENGINE_PING)
         answer = self._ws.recv()
         if answer != ENGINE_PONG:
             raise RuntimeError(f"unexpected answer to a ping {answer[:60]}")
+        self._pinged = time.monotonic()
 
     def forget(self) -> None:
         """Drop what was measured so far (the warm-up)."""
@@ -210,12 +216,15 @@ def interleaved(policies: list, frames: list[str], n: int, block: int, warmup: i
         for s in served:
             for i in range(warmup):
                 s.exchange(frames[i % len(frames)])
+                for other in served:
+                    other.keep_alive()
             s.forget()
         for start in range(0, n, block):
             for s in served:
-                s.ping()
                 for i in range(start, min(start + block, n)):
                     s.exchange(frames[(warmup + i) % len(frames)])
+                    for other in served:
+                        other.keep_alive()
     finally:
         for s in served:
             s.close()
