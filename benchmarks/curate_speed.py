@@ -166,7 +166,11 @@ def extract_revision(rev: str, dest: Path) -> str:
             ["git", "archive", "--format=tar", short], cwd=ROOT, capture_output=True, check=True
         ).stdout
     except (OSError, subprocess.CalledProcessError) as exc:
-        raise SystemExit(f"--before {rev}: not a commit of this checkout ({exc})") from exc
+        why = (getattr(exc, "stderr", None) or str(exc)).strip()
+        raise SystemExit(
+            f"--before {rev}: not a commit of this checkout ({why!s:.200}); "
+            "--before none leaves it out"
+        ) from exc
     dest.mkdir()
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
     return short
