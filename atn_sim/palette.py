@@ -90,6 +90,9 @@ MATERIALS: tuple[Material, ...] = (
     Material("tail_light", "vehicle", (255, 30, 20), 1, True),
     Material("head_light", "vehicle", (255, 250, 225), 1, True),
     Material("hood", "other", (40, 42, 48), 1),
+    # Appended, so that every earlier material keeps its id (and recorded frames their bytes).
+    Material("paving", "road", (150, 142, 132)),
+    Material("paving_dark", "road", (132, 125, 117)),
 )
 
 
@@ -146,14 +149,17 @@ LIGHTING: dict[str, Lighting] = {
     "suburb_overcast": Lighting(
         "suburb_overcast", (0.86, 0.9, 0.95), (200, 205, 212), (130, 145, 165), (190, 195, 200), 520
     ),
+    # A low sun, warm but not so orange that the white edge lines turn the yellow of the
+    # centre line (under (0.95, 0.72, 0.55) a model trained on the desert mistakes one for
+    # the other).
     "mountain_evening": Lighting(
         "mountain_evening",
-        (0.95, 0.72, 0.55),
-        (250, 190, 130),
-        (60, 80, 140),
-        (170, 150, 150),
-        420,
-        0.8,
+        (1.0, 0.86, 0.74),
+        (245, 200, 150),
+        (70, 100, 160),
+        (185, 175, 170),
+        600,
+        0.85,
     ),
     "highway_day": Lighting(
         "highway_day", (1.0, 1.0, 1.0), (190, 210, 228), (90, 140, 200), (200, 210, 220), 1200

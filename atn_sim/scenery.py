@@ -206,7 +206,12 @@ def _suburb(track: Track) -> Scenery:
             band(sgn, edge + 0.25, edge + 3.0, "pavement", "pavement_dark", 4.0),
             band(sgn, edge + 3.0, edge + 9.0, "grass", "grass_dark", 8.0),
         ]
-    strips.append(Strip(-edge, edge, "asphalt", "asphalt_dark", 24.0))
+        # Parking bays in block paving, one bay light and the next dark: the carriageway's
+        # asphalt ends at the lane's edge line, as the desert's does. Asphalt on to the kerb
+        # reads to a model trained on the desert as a road twice as wide, and it drifts.
+        if park > 0:
+            strips.append(band(sgn, lane, edge, "paving", "paving_dark", 10.0))
+    strips.append(Strip(-lane, lane, "asphalt", "asphalt_dark", 24.0))
     lines = (
         Line(-0.12, 0.1, "line_yellow"),
         Line(0.12, 0.1, "line_yellow"),

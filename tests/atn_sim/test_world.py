@@ -10,6 +10,7 @@ import pytest
 
 import schemas
 from atn_sim import Simulation, make_track
+from atn_sim import palette as pal
 from atn_sim import scenery as scn
 from atn_sim.palette import colour_lut, material_ids
 from atn_sim.track import KINDS
@@ -201,3 +202,36 @@ def test_night_is_dark_and_a_jam_is_full_of_cars():
     day.traffic.jam = True
     day.car.speed_mps = 2.0
     assert np.mean(day.render_labels("comma") == CLS["vehicle"]) > 0.06
+
+
+def test_suburb_asphalt_ends_at_the_lane_edge_line_and_bays_are_paved(frames):
+    """Beyond the suburb's white edge line lie parking bays in block paving, not more asphalt
+    (asphalt on to the kerb reads to a desert-trained model as a road twice as wide); the
+    bays still count as road for segmentation, and the parked cars stand on them."""
+    _rgb, lab, sim = frames["suburb"]
+    r, pose, tr = sim.renderer("center"), sim.pose("center"), sim.track
+    mats = sim.materials("center")
+    asphalt = {pal.mid(n, b) for n in ("asphalt", "asphalt_dark") for b in range(6)}
+    paving = {pal.mid(n, b) for n in ("paving", "paving_dark") for b in range(6)}
+    lane, edge = tr.spec.lane_width_m, tr.spec.lane_width_m + tr.spec.parking_m
+    x, y, z, psi = tr.frame(pose.s + 12.0)
+    for lat, want in ((lane / 2, asphalt), (-lane / 2, asphalt), ((lane + edge) / 2, paving)):
+        X, Y = x - lat * math.sin(psi), y + lat * math.cos(psi)
+        u, v = r._pix(*r._to_cam(np.array([X]), np.array([Y]), np.array([z]), pose))
+        row, col = int(round(v[0])), int(round(u[0]))
+        assert int(mats[row, col]) in want, (lat, mats[row, col])
+        assert lab[row, col] == CLS["road"], lat
+    parked = sim.scenery.objects.lat[sim.scenery.objects.kind == scn.PARKED_CAR]
+    assert len(parked) and np.all((np.abs(parked) > lane) & (np.abs(parked) < edge))
+
+
+@pytest.mark.parametrize("lighting", ["suburb_overcast", "mountain_evening"])
+def test_test_lights_keep_the_edge_line_white_and_the_centre_line_yellow(lighting):
+    """Under each test track's light the white edge line still looks more like the desert's
+    white line than its yellow one (a low orange sun that turned it yellow made a model trained
+    on the desert take one line for the other)."""
+    desert, test = colour_lut("desert_noon").astype(float), colour_lut(lighting).astype(float)
+    white, yellow = pal.mid("line_white"), pal.mid("line_yellow")
+    for own, other in ((white, yellow), (yellow, white)):
+        near = np.linalg.norm(test[own, 0] - desert[own, 0])
+        assert near < np.linalg.norm(test[own, 0] - desert[other, 0]), (lighting, own)
