@@ -46,12 +46,19 @@ ABLATIONS = (
     "desert_lines",
     "asphalt_parking",
     "orange_evening",
+    "mid_evening",
+    "dark_paving",
 )
 # The mountain's evening light as it was: a low orange sun (white lines turn yellow).
 ORANGE_EVENING = pal.Lighting(
     "orange_evening", (0.95, 0.72, 0.55), (250, 190, 130), (60, 80, 140), (170, 150, 150), 420, 0.8
 )
-pal.LIGHTING.setdefault("orange_evening", ORANGE_EVENING)
+# Halfway between that and the mountain's light now.
+MID_EVENING = pal.Lighting(
+    "mid_evening", (0.975, 0.79, 0.645), (248, 195, 140), (65, 90, 150), (178, 162, 160), 510, 0.82
+)
+for _light in (ORANGE_EVENING, MID_EVENING):
+    pal.LIGHTING.setdefault(_light.name, _light)
 _KEEP = {
     "no_parked": lambda k: k != scn.PARKED_CAR,
     "no_buildings": lambda k: k != scn.BUILDING,
@@ -92,8 +99,13 @@ def _scenery_maker(ablation: str):
             road = [st for st in sc.strips if st.mat not in ("asphalt", "paving")]
             road.append(scn.Strip(-edge, edge, "asphalt", "asphalt_dark", 24.0))
             sc.strips = tuple(road)
-        if ablation == "orange_evening":
-            sc.lighting = "orange_evening"
+        if ablation in ("orange_evening", "mid_evening"):
+            sc.lighting = ablation
+        if ablation == "dark_paving":  # bays paved in a colour halfway to the asphalt's
+            sc.strips = tuple(
+                replace(st, mat="pavement_dark", alt="asphalt_dark") if st.mat == "paving" else st
+                for st in sc.strips
+            )
         if ablation == "desert_light":
             sc.lighting = "desert_noon"
         return sc
@@ -133,6 +145,8 @@ class FrameKeeper:
         self.policy, self.out, self.label = policy, out, label
         self.frames: deque[np.ndarray] = deque(maxlen=keep)
         self.written = 0
+        self.curb_m = 0.0  # offset from the lane centre when the policy last looked
+        self.sides = {"left": 0, "right": 0}  # which edge of the lane each failure crossed
 
     def reset(self) -> None:
         if hasattr(self.policy, "reset"):
@@ -140,10 +154,15 @@ class FrameKeeper:
 
     def __call__(self, frame: np.ndarray, kin: dict) -> float:
         self.frames.append(frame)
+        if kin.get("curb_distance_m") is not None:
+            self.curb_m = kin["curb_distance_m"]
         return self.policy(frame, kin)
 
     def on_step(self, sim: Simulation, _steer: float) -> None:
-        if self.out is None or not sim.state.off_lane or self.written >= 6:
+        if not sim.state.off_lane:
+            return
+        self.sides["right" if self.curb_m > 0 else "left"] += 1
+        if self.out is None or self.written >= 6:
             return
         self.out.mkdir(parents=True, exist_ok=True)
         name = f"{self.label}-fail{self.written}-s{int(sim.state.s_m)}"
@@ -239,6 +258,8 @@ def main() -> None:
                     speed_mph=25.0 if args.policy == "lane" else None, on_step=keeper.on_step,
                 )  # fmt: skip
                 nf, dist, pos = res.failures, res.distance_m, res.failure_s_m
+                if args.policy == "model":
+                    print(f"  failures over the lane's left / right edge: {keeper.sides}")
             tracks.append(tr)
             fails.append(pos)
             metres.append(dist)
