@@ -83,11 +83,12 @@ SPECS: dict[str, RoadSpec] = {
         tight_clothoid_m=(14, 24),
         tight_gap_m=(300.0, 600.0),
     ),
-    # Test track: two lanes with parking strips, moderate curves, small hills.
+    # Test track: two lanes with parking strips, residential bends (50-150 m, sharper and
+    # far more of them than the desert's), small hills.
     "suburb": _spec(
         "suburb",
         min_length_m=3200,
-        radius_m=(90, 260),
+        radius_m=(50, 150),
         arc_m=(40, 160),
         clothoid_m=(25, 60),
         straight_m=(50, 220),
