@@ -237,6 +237,8 @@ def main() -> None:
     torch.set_num_threads(1)  # one frame at a time: a second thread gains little
     if min(args.seeds) < 500 or max(args.seeds) > 599:
         ap.error("validation roads are seeds 500-599")
+    if args.policy == "model" and args.run is None:
+        ap.error("--policy model drives a trained RUN: name its folder")
     overrides = {}
     for item in args.spec:
         name, _eq, value = item.partition("=")
