@@ -13,7 +13,7 @@ theirs; elsewhere `ChunkWriter.of` gives None and the caller writes one message 
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import mcap
 import numpy as np
@@ -34,6 +34,15 @@ _OP_MESSAGE = int(Opcode.MESSAGE)
 _NO_TIME = 2**64  # above any log time: the first message's time replaces it
 # A Message record: opcode, length of what follows, channel, sequence, log and publish time.
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+# The same header as a numpy record (packed, 31 bytes), for a batch of messages at once.
+MESSAGE_HEADER_DTYPE = np.dtype(
+    {
+        "names": ["op", "length", "channel", "sequence", "log_time", "publish_time"],
+        "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+        "offsets": [0, 1, 9, 11, 15, 23],
+        "itemsize": _MESSAGE_HEADER.size,
+    }
+)
 _OP_CHUNK = int(Opcode.CHUNK)
 # A Chunk record up to its data: opcode, length, start and end time, uncompressed size and CRC,
 # compression (the empty string: its length) and the data's length.
@@ -269,6 +278,95 @@ class ChunkWriter:
             fast.stats.channel_message_counts[s[0]] += k
         return written
 
+    def write_batch(
+        self,
+        topics: Sequence[str],
+        topic_of: np.ndarray,
+        times: np.ndarray,
+        lengths: np.ndarray,
+        assemble: Callable[[np.ndarray], list[bytes | memoryview]],
+        channels: dict[str, int],
+        sequence: dict[str, int],
+    ) -> dict[str, int]:
+        """`write_many` of messages given as columns, every topic registered: message i on
+        `topics[topic_of[i]]` at log and publish time `times[i]` (int64 ns) with a payload of
+        `lengths[i]` bytes. `assemble(headers)` gets the messages' packed record headers (a
+        `MESSAGE_HEADER_DTYPE` array, channel and sequence numbers filled in) and returns the
+        records as parts: header i then payload i, for each i in order. Header, index and
+        chunk bookkeeping is done a column at a time, and the chunks cut from those parts where
+        `write_many` would end them: the same bytes, without a Python step per message."""
+        m = len(times)
+        if m == 0:
+            return {}
+        fast = self._fast
+        cb, chunk_size = fast.builder, fast.chunk_size
+        topic_of = np.asarray(topic_of, dtype=np.intp)
+        times = np.asarray(times, dtype=np.int64)
+        lengths = np.asarray(lengths, dtype=np.int64)
+        members = [np.flatnonzero(topic_of == k) for k in range(len(topics))]
+        # a topic with messages must be registered (KeyError): write_many would register it
+        ids = [channels[t] if len(idx) else 0 for t, idx in zip(topics, members, strict=True)]
+        seq = np.empty(m, dtype=np.int64)
+        for k, idx in enumerate(members):
+            seq[idx] = sequence[topics[k]] + np.arange(len(idx))
+        headers = np.empty(m, dtype=MESSAGE_HEADER_DTYPE)
+        headers["op"] = _OP_MESSAGE
+        headers["length"] = lengths + 22
+        headers["channel"] = np.asarray(ids, dtype=np.uint16)[topic_of]
+        headers["sequence"] = seq
+        headers["log_time"] = times
+        headers["publish_time"] = times
+        batch = _Parts(assemble(headers))
+        ends = np.cumsum(lengths + _MESSAGE_HEADER.size)
+        if batch.size != int(ends[-1]):
+            raise ValueError(f"assembled {batch.size} bytes for records of {int(ends[-1])}")
+        parts = self._open
+        pos = self._open_size + self._take_builder_records()
+        count, lo, hi = fast.open_chunk()
+        first, base = 0, 0
+        while first < m:
+            # the message that ends the chunk: the first whose end passes chunk_size
+            last = max(int(np.searchsorted(ends, chunk_size - pos + base, side="right")), first)
+            stop = min(last + 1, m)
+            starts = ends[first:stop] - lengths[first:stop] - _MESSAGE_HEADER.size
+            seg_times = times[first:stop]
+            seg_topics = topic_of[first:stop]
+            self._index_batch(cb.message_indices, ids, seg_topics, seg_times, pos + starts - base)
+            count += stop - first
+            lo, hi = min(lo, int(seg_times.min())), max(hi, int(seg_times.max()))
+            parts.extend(batch.take(int(ends[stop - 1]) - base))
+            pos += int(ends[stop - 1]) - base
+            base, first = int(ends[stop - 1]), stop
+            if pos > chunk_size:
+                fast.close_chunk(count, lo, hi)
+                fast.write_chunk(b"".join(parts))
+                parts.clear()
+                pos = 0
+                count, lo, hi = fast.open_chunk()
+        fast.close_chunk(count, lo, hi)
+        self._open_size = pos
+        parts[:] = [bytes(p) if type(p) is memoryview else p for p in parts]
+        written = {}
+        for k, idx in enumerate(members):
+            if len(idx):
+                written[topics[k]] = len(idx)
+                sequence[topics[k]] += len(idx)
+                fast.stats.channel_message_counts[ids[k]] += len(idx)
+        return written
+
+    @classmethod
+    def _index_batch(
+        cls, indices: dict[int, MessageIndex], ids: list[int], topic_of, times, offsets
+    ) -> None:
+        """Add a chunk's messages to its per-channel indices, the channels that are new to it
+        in the order of their first message (the order mcap writes the indices in)."""
+        present = np.unique(topic_of, return_index=True)
+        for k in present[0][np.argsort(present[1])].tolist():
+            mask = topic_of == k
+            records = cls._index_records(indices, ids[k])
+            records.times.extend(times[mask].tolist())
+            records.offsets.extend(offsets[mask].tolist())
+
     def spill(self) -> None:
         """Hand the records held for the open chunk to the writer's chunk builder, before
         anything else writes into it."""
@@ -288,11 +386,18 @@ class ChunkWriter:
     def _index_adders(indices: dict[int, MessageIndex], channel: int) -> tuple:
         """Appends to the time and offset lists of `channel`'s index in the open chunk; one
         mcap made (an add_message before) is made a `_PackedMessageIndex` with its records."""
+        records = ChunkWriter._index_records(indices, channel)
+        return records.times.append, records.offsets.append
+
+    @staticmethod
+    def _index_records(indices: dict[int, MessageIndex], channel: int) -> _Records:
+        """The records of `channel`'s index in the open chunk, made a `_PackedMessageIndex`'s
+        (with the records mcap put in it) if it was not one."""
         index = indices.get(channel)
         if not isinstance(index, _PackedMessageIndex):
             records = _Records(index.records if index is not None else ())
             index = indices[channel] = _PackedMessageIndex(channel_id=channel, records=records)
-        return index.records.times.append, index.records.offsets.append
+        return index.records
 
     def _take_builder_records(self) -> int:
         """Move the records mcap put in the open chunk (channels, schemas, add_message's
@@ -303,3 +408,33 @@ class ChunkWriter:
         data = records.end()
         self._open.append(data)
         return len(data)
+
+
+class _Parts:
+    """A batch's parts, taken from the front a number of bytes at a time (a part cut where
+    a chunk ends: the rest stays for the next)."""
+
+    def __init__(self, parts: list[bytes | memoryview]) -> None:
+        self._parts = parts
+        self._lens = np.fromiter(map(len, parts), dtype=np.int64, count=len(parts))
+        self._ends = np.cumsum(self._lens)
+        self.size = int(self._ends[-1]) if len(parts) else 0
+        self._next = 0  # first part not yet taken
+        self._done = 0  # bytes taken
+
+    def take(self, n: int) -> list[bytes | memoryview]:
+        """The next `n` bytes, as parts."""
+        end = self._done + n
+        j = int(np.searchsorted(self._ends, end, side="left"))  # the part holding byte end-1
+        out = self._parts[self._next : j]
+        if j < len(self._parts):
+            if int(self._ends[j]) == end:
+                out.append(self._parts[j])
+                j += 1
+            else:
+                view = memoryview(self._parts[j])
+                cut = len(view) - (int(self._ends[j]) - end)
+                out.append(view[:cut])
+                self._parts[j] = view[cut:]
+        self._next, self._done = j, end
+        return out

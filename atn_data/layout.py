@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +22,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 import schemas
 from atn_data.chunk_writer import ChunkWriter, Payload
+from atn_data.direct_file import DirectFile
 from atn_data.protobuf import encode_image
 from atn_data.safe_write import (
     GuardedFile,
@@ -222,6 +223,44 @@ def controls_payloads(n: int, throttle=None, brake=None) -> list[bytes]:
     return [_CONTROLS_JSON.format(g, b).encode() for g, b in cols]
 
 
+def number_bytes(values, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """`_num` of each of `n` values (None: all null) as ASCII bytes, and their lengths, as two
+    arrays; each distinct value (bit for bit: -0.0 is not 0.0) is formatted once."""
+    if values is None:
+        return np.full(n, b"null", dtype=object), np.full(n, 4, dtype=np.int64)
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ValueError(f"expected {n} values, got shape {arr.shape}")
+    bits, inverse = np.unique(arr.view(np.int64), return_inverse=True)
+    distinct = bits.view(np.float64)
+    texts = [b"%r" % v for v in distinct.tolist()]
+    for i in np.flatnonzero(~np.isfinite(distinct)).tolist():
+        texts[i] = b"null"
+    table = np.empty(len(texts), dtype=object)
+    table[:] = texts
+    lengths = np.fromiter(map(len, texts), dtype=np.int64, count=len(texts))
+    return table[inverse.reshape(n)], lengths[inverse.reshape(n)]
+
+
+def _bytes_template(template: str, fields: int, *fixed: str) -> tuple[bytes, int]:
+    """A payload template as bytes with `%b` for each of its number fields, and the length of
+    its fixed text."""
+    text = template.format(*(["%b"] * fields), *fixed).encode()
+    return text, len(text) - 2 * fields
+
+
+def steering_template(frame: str) -> tuple[bytes, int]:
+    """`RecordingWriter.steering`'s payload as a `%b` template of its angle, and the length of
+    its fixed text."""
+    _check_frame(frame)
+    return _bytes_template(_STEERING_JSON, 1, frame)
+
+
+# `kinematics_payloads` and `controls_payloads` as `%b` templates of their fields, in order.
+KINEMATICS_TEMPLATE = _bytes_template(_KINEMATICS_JSON, 5)
+CONTROLS_TEMPLATE = _bytes_template(_CONTROLS_JSON, 2)
+
+
 def encode_json(obj: dict[str, Any]) -> bytes:
     """Compact, deterministic JSON for one message."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
@@ -239,8 +278,10 @@ class RecordingWriter:
         path: str | Path,
         provenance: Provenance | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
+        direct: bool = False,
     ) -> None:
         self.path = Path(path)
+        self._direct = direct  # written past the page cache (`DirectFile`): large outputs
         self._tmp = temp_path_for(self.path)
         self._provenance = provenance
         self._chunk_size = chunk_size
@@ -256,7 +297,10 @@ class RecordingWriter:
         ensure_folder(self.path.parent)
         clear_stale(self.path)
         try:
-            raw = open(self._tmp, "wb")  # noqa: SIM115 - closed in __exit__
+            if self._direct:
+                raw = DirectFile(self._tmp)
+            else:
+                raw = open(self._tmp, "wb")  # noqa: SIM115 - closed in __exit__
         except OSError as exc:
             raise output_error(self.path, exc) from exc
         self._file = GuardedFile(raw, self.path)
@@ -353,6 +397,31 @@ class RecordingWriter:
         )
         for topic, n in written.items():
             self.counts[topic] += n
+
+    def write_batch(
+        self,
+        topics: Sequence[str],
+        topic_of: np.ndarray,
+        times: np.ndarray,
+        lengths: np.ndarray,
+        assemble: Callable[[np.ndarray], list[bytes | memoryview]],
+    ) -> bool:
+        """`ChunkWriter.write_batch` (messages as columns; the same bytes as `write_many`),
+        where it can: False, and nothing written, where this mcap has no ChunkWriter or a topic
+        with messages in the batch is not registered yet (`write_many` registers it where
+        mcap would); the caller then writes the batch with `write_many`."""
+        assert self._writer is not None
+        if self._chunks is None:
+            return False
+        used = np.bincount(np.asarray(topic_of, dtype=np.intp), minlength=len(topics))
+        if any(n and t not in self._channels for t, n in zip(topics, used.tolist(), strict=True)):
+            return False
+        written = self._chunks.write_batch(
+            topics, topic_of, times, lengths, assemble, self._channels, self._sequence
+        )
+        for topic, n in written.items():
+            self.counts[topic] += n
+        return True
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         assert self._writer is not None

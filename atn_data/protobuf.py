@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numpy as np
+
 _ONE_BYTE_VARINTS = [bytes((i,)) for i in range(0x80)]
 
 
@@ -54,6 +56,52 @@ def image_parts(
     if not isinstance(data, bytes):
         data = view.cast("B") if view.format != "B" or view.ndim != 1 else view
     return head + b"\x12" + _varint(view.nbytes), data, _text_fields(fmt, frame_id)
+
+
+def image_tail(fmt: str, frame_id: str) -> bytes:
+    """`image_parts`' last part: the fields after the frame's bytes."""
+    return _text_fields(fmt, frame_id)
+
+
+def image_heads(log_times_ns: np.ndarray, sizes: np.ndarray) -> list[bytes]:
+    """`image_parts`' first part for many frames at once (the same bytes): the timestamp and
+    the data field's tag and length, each frame's fields laid out in one array and its bytes
+    cut out by a mask, instead of a varint at a time."""
+    t = np.asarray(log_times_ns, dtype=np.int64)
+    seconds, nanos = np.divmod(t, 1_000_000_000)  # Timestamp.FromNanoseconds, as divmod
+    sizes = np.asarray(sizes, dtype=np.int64)
+    sec_bytes, sec_len = _varints(seconds)
+    nano_bytes, nano_len = _varints(nanos)
+    size_bytes, size_len = _varints(sizes)
+    sec_len = np.where(seconds != 0, sec_len + 1, 0)  # with its tag; left out when zero
+    nano_len = np.where(nanos != 0, nano_len + 1, 0)
+    size_len = np.where(sizes != 0, size_len + 1, 0)
+    n = len(t)
+    fields = np.zeros((n, 2 + 11 + 11 + 11), dtype=np.uint8)
+    used = np.zeros(fields.shape, dtype=bool)
+    fields[:, 0], fields[:, 1] = 0x0A, sec_len + nano_len  # the Timestamp: < 128 bytes
+    used[:, :2] = True
+    for start, tag, body, length in (
+        (2, 0x08, sec_bytes, sec_len),
+        (13, 0x10, nano_bytes, nano_len),
+        (24, 0x12, size_bytes, size_len),
+    ):
+        fields[:, start] = tag
+        fields[:, start + 1 : start + 11] = body
+        used[:, start : start + 11] = np.arange(11) < length[:, None]
+    blob = fields[used].tobytes()
+    ends = np.cumsum(used.sum(axis=1)).tolist()
+    return [blob[a:b] for a, b in zip([0, *ends], ends, strict=False)]
+
+
+def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`_varint` of each int64 (negatives as their 64-bit pattern): (n, 10) bytes, the first
+    `length` of each row used, and the lengths."""
+    v = np.asarray(values, dtype=np.int64).view(np.uint64)
+    groups = np.stack([(v >> np.uint64(7 * i)) & np.uint64(0x7F) for i in range(10)], axis=1)
+    length = 1 + (np.stack([v >> np.uint64(7 * i) for i in range(1, 10)], axis=1) != 0).sum(1)
+    more = np.arange(10) < (length - 1)[:, None]  # every byte but the last has the high bit
+    return (groups | (more.astype(np.uint64) << np.uint64(7))).astype(np.uint8), length
 
 
 def encode_image(log_time_ns: int, data: bytes | memoryview, fmt: str, frame_id: str) -> bytes:

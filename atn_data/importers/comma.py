@@ -46,16 +46,20 @@ from atn_data.importers.common import (
 from atn_data.layout import (
     CAMERA_FRONT,
     CONTROLS,
+    CONTROLS_TEMPLATE,
     KINEMATICS,
+    KINEMATICS_TEMPLATE,
     STEERING,
     Payload,
     RecordingWriter,
     controls_payloads,
     kinematics_payloads,
+    number_bytes,
     steering_payloads,
+    steering_template,
 )
 from atn_data.progress import Advance
-from atn_data.protobuf import image_parts
+from atn_data.protobuf import image_heads, image_parts, image_tail
 from schemas.constants import COMMA_STEER_RATIO
 
 NAME = "comma"
@@ -194,7 +198,7 @@ def import_comma(
                 result.skipped[why] = 1
             # hashed mapped in a worker, where a source cut short under the map is survivable
             hashes = pool.submit(source_file_entries, [clip.cam_path, clip.log_path], 2, True)
-            with RecordingWriter(out_path) as writer:
+            with RecordingWriter(out_path, direct=True) as writer:
                 with clip.watch.blamed(BrokenProcessPool, BadInputError):
                     frame_times = _write_blocks(
                         clip, pool, slots, writer, options, result, progress
@@ -344,6 +348,105 @@ def _write_block(
     fmt: str,
     frame_times: list[int],
 ) -> None:
+    """Write a block's log rows and frames in time order, in one batch (`_write_rows`); a
+    block with a topic the recording has not met yet goes message by message, so that its
+    channel is registered where mcap registers it (`_write_messages`): the same bytes."""
+    if not _write_rows(block, frames, writer, fmt, frame_times):
+        _write_messages(block, frames, writer, fmt, frame_times)
+
+
+def _present(block: _Block) -> np.ndarray:
+    """(rows, 4): which of a row's messages it has (frame, steering, kinematics, controls)."""
+    present = np.zeros((len(block.steering), 4), dtype=bool)
+    present[block.rows, 1:] = True
+    present[:, 1] &= ~block.nan_steering
+    present[list(block.frame_at), 0] = True  # frames are of rows with a sound time
+    return present
+
+
+def _write_rows(
+    block: _Block,
+    frames: list[memoryview | bytes],
+    writer: RecordingWriter,
+    fmt: str,
+    frame_times: list[int],
+) -> bool:
+    """`_write_messages` as columns (`RecordingWriter.write_batch`): a row's log records are
+    one `%` of a template with its headers and number texts, its frame's record is four parts
+    (the frame not copied). False where the writer cannot take the batch."""
+    n = len(block.steering)
+    cols = block.columns
+    present = _present(block)
+    t_ns = np.asarray(block.t_ns, dtype=np.int64)
+    frame_rows = list(block.frame_at)
+    data = [frames[j] for j in block.frame_at.values()]  # byte-wide: slot views or bytes
+    sizes = np.fromiter(map(len, data), dtype=np.int64, count=len(data))
+    heads = image_heads(t_ns[frame_rows], sizes)
+    tail = image_tail(fmt, CAMERA_FRONT.rsplit("/", 1)[-1])
+    texts = {
+        "steering": number_bytes(block.steering, n),
+        **{k: number_bytes(cols[k], n) for k in _KINEMATICS_KEYS + _CONTROLS_KEYS if k},
+        None: number_bytes(None, n),
+    }
+    lengths = np.zeros((n, 4), dtype=np.int64)
+    lengths[frame_rows, 0] = np.fromiter(map(len, heads), np.int64, len(heads)) + sizes + len(tail)
+    lengths[:, 1] = _STEERING_BYTES[1] + texts["steering"][1]
+    lengths[:, 2] = KINEMATICS_TEMPLATE[1] + sum(texts[k][1] for k in _KINEMATICS_KEYS)
+    lengths[:, 3] = CONTROLS_TEMPLATE[1] + sum(texts[k][1] for k in _CONTROLS_KEYS)
+    rows, slots = np.nonzero(present)  # the messages, in row order
+
+    def assemble(headers: np.ndarray) -> list[bytes | memoryview]:
+        at = np.full((n, 4), -1, dtype=np.int64)
+        at[rows, slots] = np.arange(len(rows))
+        records = headers.view(f"V{headers.dtype.itemsize}")
+        logged = np.empty(n, dtype=object)
+        logged[:] = b""
+        full = np.flatnonzero(present[:, 1] & present[:, 3])
+        bare = np.flatnonzero(~present[:, 1] & present[:, 3])  # NaN steering: no steering
+        for which, template, steer in ((full, _ROW_FULL, True), (bare, _ROW_BARE, False)):
+            if not len(which):
+                continue
+            fields = [records[at[which, 1]].tolist(), texts["steering"][0][which].tolist()]
+            fields = fields if steer else []
+            fields.append(records[at[which, 2]].tolist())
+            fields += [texts[k][0][which].tolist() for k in _KINEMATICS_KEYS]
+            fields.append(records[at[which, 3]].tolist())
+            fields += [texts[k][0][which].tolist() for k in _CONTROLS_KEYS]
+            logged[which] = list(map(template.__mod__, zip(*fields, strict=True)))
+        logged = logged.tolist()
+        image_records = records[at[frame_rows, 0]].tolist()
+        parts: list[bytes | memoryview] = []
+        prev = 0
+        for row, record, head, frame in zip(frame_rows, image_records, heads, data, strict=True):
+            parts += logged[prev:row]
+            parts += (record, head, frame, tail)
+            prev = row
+        parts += logged[prev:]
+        return parts
+
+    topics_of = slots
+    ok = writer.write_batch(_ROW_TOPICS, topics_of, t_ns[rows], lengths[rows, slots], assemble)
+    if ok:
+        frame_times.extend(t_ns[frame_rows].tolist())
+    return ok
+
+
+# A row's kinematics and controls fields: the clip's columns, None for those it never has.
+_KINEMATICS_KEYS = ("speed", "car_accel", None, None, "app_v_yaw")
+_CONTROLS_KEYS = ("gas", "brake")
+_STEERING_BYTES = steering_template("steering_wheel")
+# A row's log records: each a header (`%b`) then its payload's template.
+_ROW_BARE = b"%b" + KINEMATICS_TEMPLATE[0] + b"%b" + CONTROLS_TEMPLATE[0]
+_ROW_FULL = b"%b" + _STEERING_BYTES[0] + _ROW_BARE
+
+
+def _write_messages(
+    block: _Block,
+    frames: list[memoryview | bytes],
+    writer: RecordingWriter,
+    fmt: str,
+    frame_times: list[int],
+) -> None:
     """Write a block's log rows and frames in time order, in one batch: each row's payloads are
     formatted a column at a time, and laid out in row order (frame, steering, kinematics,
     controls; those a row lacks left out) by a mask rather than a loop over rows."""
@@ -361,11 +464,7 @@ def _write_block(
         t = t_ns[row]
         images[row] = image_parts(t, frames[j], fmt, frame_id)  # the frame copied once
         frame_times.append(t)
-    present = np.zeros((n, 4), dtype=bool)
-    present[block.rows, 1:] = True
-    present[:, 1] &= ~block.nan_steering
-    present[list(block.frame_at), 0] = True  # frames are of rows with a sound time
-    present = present.ravel()
+    present = _present(block).ravel()
     payloads: list[Payload | None] = [None] * (4 * n)
     payloads[0::4], payloads[1::4], payloads[2::4], payloads[3::4] = (
         images,

@@ -110,6 +110,67 @@ def test_chunk_writer_writes_what_mcaps_writer_writes(chunk_size):
     assert written == {t: sum(1 for m in batched if m[0] == t) for t in written}
 
 
+def _columns(batch):
+    """A batch as `write_batch` takes it: topics, per-message columns, and an assemble that
+    lays each header before its payload, the payload in two views of one buffer."""
+    topics = sorted({m[0] for m in batch}, reverse=True)
+    topic_of = np.array([topics.index(m[0]) for m in batch], dtype=np.int64)
+    times = np.array([m[1] for m in batch], dtype=np.int64)
+    lengths = np.array([len(m[2]) for m in batch], dtype=np.int64)
+
+    def assemble(headers):
+        assert headers.dtype == chunk_writer.MESSAGE_HEADER_DTYPE
+        parts = []
+        for header, (_topic, _t, payload) in zip(
+            headers.view(f"V{headers.dtype.itemsize}").tolist(), batch, strict=True
+        ):
+            view = memoryview(bytearray(payload))
+            parts += [header, view[:3], view[3:]]
+        return parts
+
+    return topics, topic_of, times, lengths, assemble
+
+
+@pytest.mark.parametrize("chunk_size", [1, 700, 5000, 4 * 1024 * 1024])
+def test_write_batch_writes_what_mcaps_writer_writes(chunk_size):
+    """Batches as columns, between write_many batches and stock add_message calls, give the
+    bytes of add_message alone; a batch with a topic not registered is refused whole."""
+    msgs = jittery_log(600, 4)
+    want = _stock(msgs, chunk_size)
+    f = _File(chunk_size)
+    fast = ChunkWriter.of(f.writer)
+    topics_seen: set[str] = set()
+    k = 0
+    while len(topics_seen) < len({m[0] for m in msgs}):  # every channel registered by add
+        f.add(*msgs[k])
+        topics_seen.add(msgs[k][0])
+        k += 1
+    with pytest.raises(KeyError):
+        fast.write_batch(*_columns([("/not/registered", T0, b"{}")]), {}, {})
+    a, b, c = k + 400, k + 500, k + 900
+    written = fast.write_batch(*_columns(msgs[k:a]), f.channels, f.sequence)
+    assert written == {t: sum(1 for m in msgs[k:a] if m[0] == t) for t in topics_seen}
+    fast.write_many(_parted(msgs[a:b]), f.channels, f.sequence, f.register)
+    assert fast.write_batch(*_columns([]), f.channels, f.sequence) == {}
+    fast.write_batch(*_columns(msgs[b:c]), f.channels, f.sequence)
+    fast.spill()
+    f.add(*msgs[c])
+    fast.write_batch(*_columns(msgs[c + 1 :]), f.channels, f.sequence)
+    assert len(msgs) > c + 100
+    assert f.finish(fast) == want
+
+
+def test_write_batch_refuses_parts_of_another_size():
+    msgs = jittery_log(20, 4)
+    f = _File(5000)
+    for m in msgs:
+        f.add(*m)
+    fast = ChunkWriter.of(f.writer)
+    topics, topic_of, times, lengths, assemble = _columns(msgs)
+    with pytest.raises(ValueError, match="assembled"):
+        fast.write_batch(topics, topic_of, times, lengths + 1, assemble, f.channels, f.sequence)
+
+
 def test_chunk_writer_alone_is_the_same_bytes_and_reads_back():
     msgs = jittery_log(400, 5)
     want = _stock(msgs, 5000)

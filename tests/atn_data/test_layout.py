@@ -12,14 +12,18 @@ from atn_data.chunk_writer import ChunkWriter
 from atn_data.layout import (
     CAMERA_FRONT,
     CONTROLS,
+    CONTROLS_TEMPLATE,
     KINEMATICS,
+    KINEMATICS_TEMPLATE,
     STEERING,
     Provenance,
     RecordingWriter,
     controls_payloads,
     kinematics_payloads,
+    number_bytes,
     source_digest,
     steering_payloads,
+    steering_template,
 )
 from atn_data.protobuf import encode_image, image_parts
 from atn_data.reader import RecordingReader
@@ -102,6 +106,38 @@ def test_column_payloads_are_the_per_message_bytes(tmp_path):
     with RecordingWriter(tmp_path / "many.mcap") as w:
         w.write_many(batch)
     assert (tmp_path / "many.mcap").read_bytes() == (tmp_path / "one.mcap").read_bytes()
+
+
+def test_number_bytes_and_templates_make_the_column_payloads():
+    """Texts of distinct values formatted once (-0.0 kept apart from 0.0, NaN and inf null)
+    fill the templates to the bytes of the column payloads."""
+    values = np.array([*ODD, -0.0, 0.0, -0.0, math.inf, -math.inf, 1e-300, 1e300, 0.1])
+    n = len(values)
+    texts, lengths = number_bytes(values, n)
+    assert texts.tolist() == [p.encode() for p in _num_texts_of(values)]
+    assert lengths.tolist() == [len(t) for t in texts.tolist()]
+    nulls, null_lengths = number_bytes(None, 3)
+    assert nulls.tolist() == [b"null"] * 3 and null_lengths.tolist() == [4] * 3
+    template, fixed = steering_template("road_wheel")
+    assert [template % (t,) for t in texts] == steering_payloads(values, "road_wheel")
+    assert [len(template % (t,)) - fixed for t in texts] == lengths.tolist()
+    kin = kinematics_payloads(n, speed_mps=values, yaw_rate_dps=values[::-1])
+    rows = [(a, b"null", b"null", b"null", e) for a, e in zip(texts, texts[::-1], strict=True)]
+    assert [KINEMATICS_TEMPLATE[0] % row for row in rows] == kin
+    assert [CONTROLS_TEMPLATE[0] % (t, b"null") for t in texts] == controls_payloads(
+        n, throttle=values
+    )
+    with pytest.raises(ValueError, match="expected 2"):
+        number_bytes([1.0], 2)
+    with pytest.raises(ValueError, match="frame"):
+        steering_template("wheel")
+
+
+def _num_texts_of(values):
+    """`_num` of each, the one-row way: the reference for `number_bytes`."""
+    from atn_data.layout import _num
+
+    return [_num(v) for v in values.tolist()]
 
 
 def test_column_payloads_refuse_what_the_methods_refuse():

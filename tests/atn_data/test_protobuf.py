@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
-from atn_data.protobuf import encode_image, image_parts
+from atn_data.protobuf import encode_image, image_heads, image_parts, image_tail
 
 T0 = 1_454_407_018_000_000_000
 
@@ -32,3 +33,19 @@ def test_image_parts_leave_the_frame_uncopied():
     assert bytes(data)[0] == 0  # a view of the caller's memory, not a copy
     parsed = CompressedImage.FromString(head + bytes(data) + tail)
     assert parsed.data == bytes(frame) and parsed.format == "jpeg" and parsed.frame_id == "front"
+
+
+def test_image_heads_are_the_heads_of_image_parts():
+    """Many frames' heads at once: times and sizes across every varint length, zero ones
+    (fields left out), negative times (64-bit patterns)."""
+    rng = np.random.default_rng(7)
+    times = [0, 1, 999_999_999, 10**9, T0, 2**63 - 1, -1, -(10**9) - 5]
+    times += rng.integers(-(2**62), 2**63 - 1, 300, dtype=np.int64).tolist()
+    sizes = [0, 1, 127, 128, 16_383, 16_384, 2**21, 5]
+    sizes += rng.integers(0, 70_000, 300).tolist()
+    data = bytes(max(sizes))
+    heads = image_heads(np.array(times), np.array(sizes))
+    want = [image_parts(t, data[:n], "jpeg", "front")[0] for t, n in zip(times, sizes, strict=True)]
+    assert heads == want
+    assert image_heads(np.array([], dtype=np.int64), np.array([], dtype=np.int64)) == []
+    assert image_tail("jpeg", "front") == image_parts(T0, b"x", "jpeg", "front")[2]

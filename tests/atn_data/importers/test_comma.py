@@ -190,6 +190,38 @@ def test_frames_past_the_shared_slot_come_pickled_to_the_same_bytes(
     assert got == imported.output.read_bytes()
 
 
+@pytest.mark.parametrize("slot_bytes", [None, 0])
+def test_blocks_written_as_columns_are_the_bytes_of_message_by_message(
+    tmp_path, monkeypatch, slot_bytes
+):
+    """Blocks of 7 log rows (the first of them, and any with a topic not met before, go
+    message by message): rows with NaN steering, bad times, absent signals and frames as views
+    of the shared memory or as bytes give the bytes of every block written message by
+    message."""
+    from atn_data.importers import comma
+
+    write_comma_clip(
+        tmp_path / "src", frames=30, drop_keys=("gas",), nan_steering_rows=(0, 1, 2, 40, 41)
+    )
+    with h5py.File(tmp_path / "src" / "log" / f"{COMMA_CLIP}.h5", "r+") as log:
+        times = log["times"][:]
+        times[[3, 57, 58, 121]] = [np.nan, -1.0, np.inf, 1e12]
+        log["times"][:] = times
+    monkeypatch.setattr(comma, "LOG_BLOCK_ROWS", 7)
+    if slot_bytes is not None:
+        monkeypatch.setattr(comma, "SLOT_BYTES", slot_bytes)
+    batched = []
+    real = comma._write_rows
+    monkeypatch.setattr(comma, "_write_rows", lambda *a: batched.append(real(*a)) or batched[-1])
+    (job,) = discover(tmp_path / "src")
+    columns = run_job(job, tmp_path / "a", ImportOptions())
+    assert batched.count(True) > 10 and batched[0] is False
+    monkeypatch.setattr(comma, "_write_rows", lambda *a: False)
+    messages = run_job(job, tmp_path / "b", ImportOptions())
+    assert columns.output.read_bytes() == messages.output.read_bytes()
+    assert columns.skipped == messages.skipped and columns.skipped["log rows with a bad time"] == 4
+
+
 def test_a_worker_without_the_shared_memory_returns_bytes(clip):
     from atn_data.importers import comma
 
