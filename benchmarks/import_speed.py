@@ -21,8 +21,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-TARGET_RATIO = 0.9  # wall, on an idle machine
-TARGET_CPU_RATIO = 1.3  # import's CPU per frame against the floor's
+TARGET_RATIO = 1.2  # wall, near idle on 2 cores: the import's work splits over both
+TARGET_CPU_RATIO = 1.2  # import's CPU per frame against the floor's
 HERE = str(Path(__file__).resolve().parent)
 RSS_LIMIT_MB = 500
 
@@ -170,6 +170,124 @@ print(json.dumps({"seconds": seconds, "rss_mb": 0, "section_cpu_s": section_cpu,
 )
 
 
+# Where each side's CPU goes, from one more run of each, instrumented (not timed): the floor's
+# read and encode (CPU of the process around each), the import's stages by the function that
+# does them, in the process that runs it (the workers' stages written to files, one per
+# process, which the parent sums): the log reader and planner, the writer (payloads,
+# MCAP records, the file) and its finish, in the import's process; the frames' read, merge and
+# JPEG encode and the source hash in the encode workers; what is left in either (pool start,
+# IPC, provenance, exit) by difference with the whole.
+STAGED_FLOOR = """
+import sys, json, resource, h5py, cv2
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+stages = {"read X (h5py)": 0.0, "merge planes + JPEG encode": 0.0}; n = 0
+start = cpu()
+with h5py.File(sys.argv[1], "r") as h5:
+    X = h5["X"]
+    for a in range(0, X.shape[0], 128):
+        c = cpu(); chunk = X[a:a + 128]; stages["read X (h5py)"] += cpu() - c
+        for img in chunk:
+            c = cpu(); bgr = cv2.merge((img[2], img[1], img[0]))
+            cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            stages["merge planes + JPEG encode"] += cpu() - c; n += 1
+stages["loop and rest"] = cpu() - start - sum(stages.values())
+print(json.dumps({"frames": n, "stages": stages, "rss_mb": 0}))
+"""
+
+STAGED_IMPORT = """
+import os, sys, json, resource
+from pathlib import Path
+import atn_data.importers.comma as comma
+import atn_data.importers.common as common
+import atn_data.layout as layout
+from atn_data.importers import ImportOptions, discover, run_job
+TALLY = Path(sys.argv[3])
+def cpu(who=resource.RUSAGE_SELF):
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+def thread_cpu():
+    r = resource.getrusage(resource.RUSAGE_THREAD)
+    return r.ru_utime + r.ru_stime
+main = {}
+def in_main(name, fn):
+    def timed(*a, **k):
+        c = thread_cpu()
+        try:
+            return fn(*a, **k)
+        finally:
+            main[name] = main.get(name, 0.0) + thread_cpu() - c
+    return timed
+tally = {}
+def in_worker(name, fn, report=True):
+    def timed(*a, **k):
+        c = cpu()
+        try:
+            return fn(*a, **k)
+        finally:
+            tally[name] = tally.get(name, 0.0) + cpu() - c
+            if report:  # this worker's totals so far, after the task, outside its timing
+                (TALLY / str(os.getpid())).write_text(json.dumps(tally))
+    timed.__module__, timed.__qualname__ = fn.__module__, fn.__qualname__  # pickled by name
+    return timed
+comma.encode_frames = in_worker("encode_frames", comma.encode_frames)
+comma.encode_planes = in_worker("merge planes + JPEG encode", comma.encode_planes, False)
+common.source_file_entries = in_worker("hash sources (BLAKE3)", common.source_file_entries)
+comma.source_file_entries = common.source_file_entries
+comma._plan_block = in_main("read log + plan blocks", comma._plan_block)
+comma._write_block = in_main("write records (payloads, MCAP, file)", comma._write_block)
+layout.RecordingWriter.__exit__ = in_main("finish MCAP + fsync", layout.RecordingWriter.__exit__)
+(job,) = discover(Path(sys.argv[1]))
+c, w = cpu(), cpu(resource.RUSAGE_CHILDREN)
+r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
+own, workers = cpu() - c, cpu(resource.RUSAGE_CHILDREN) - w
+print(json.dumps({"frames": r.frames, "main": main, "own": own, "workers": workers,
+                  "rss_mb": 0}))
+"""
+
+
+def _staged(cam: Path, clip: Path, out: Path, tmp: Path) -> tuple[dict, dict]:
+    """Per-stage CPU seconds of one instrumented run of each side (see STAGED_FLOOR)."""
+    floor = _run_measured(STAGED_FLOOR, str(cam))
+    tally = tmp / "tally"
+    tally.mkdir()
+    imp = _run_measured(STAGED_IMPORT, str(clip), str(out), str(tally))
+    done: dict[str, float] = {}
+    for path in tally.iterdir():  # one file per worker: its stages' totals
+        for name, seconds in json.loads(path.read_text()).items():
+            done[name] = done.get(name, 0.0) + seconds
+    encode = done.pop("merge planes + JPEG encode", 0.0)
+    stages = {"main: " + k: v for k, v in imp["main"].items()}
+    stages["main: rest (pool start, IPC threads, provenance)"] = imp["own"] - sum(
+        imp["main"].values()
+    )
+    stages["workers: read X (mapped) + slot copy"] = done.pop("encode_frames", 0.0) - encode
+    stages["workers: merge planes + JPEG encode"] = encode
+    for name, seconds in done.items():
+        stages["workers: " + name] = seconds
+    stages["workers: rest (IPC, pickling, exit)"] = imp["workers"] - sum(
+        v for k, v in stages.items() if k.startswith("workers: ")
+    )
+    return (
+        {"frames": floor["frames"], "stages": floor["stages"]},
+        {"frames": imp["frames"], "stages": stages},
+    )
+
+
+def _print_stages(floor: dict, imp: dict) -> None:
+    """Each side's stages in us of CPU per frame, and the totals' ratio."""
+    print("where the CPU goes (one more run of each, instrumented; us of CPU per frame):")
+    for name, side in (("floor", floor), ("import", imp)):
+        total = sum(side["stages"].values()) / side["frames"] * 1e6
+        print(f"  {name} {total:.0f} us in all")
+        for stage, seconds in side["stages"].items():
+            print(f"    {stage:52s} {seconds / side['frames'] * 1e6:7.1f}")
+    ratio = sum(imp["stages"].values()) / imp["frames"]
+    ratio /= sum(floor["stages"].values()) / floor["frames"]
+    print(f"  import/floor, instrumented: {ratio:.2f}x")
+
+
 def _run_measured(code: str, *args: str) -> dict:
     """Run `code` in a fresh interpreter; its JSON line plus its own peak RSS (wait4)."""
     proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
@@ -221,6 +339,7 @@ def main() -> None:
             size = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap"))
         writes.append(_run_measured(WRITE, str(tmp / "write.bin"), str(size)))
         short = _run_measured(IMPORT, str(short_clip), str(tmp / "out_short"), HERE)
+        staged = _staged(cam, long_clip, tmp / "out_staged", tmp)
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
     floor, imp, write = _median_run(floors), _median_run(imports), _median_run(writes)
     mapped_floor = _median_run(mapped_floors)
@@ -289,6 +408,7 @@ def main() -> None:
         f"import of a clip half as long    : peak RSS {short['peak_rss_mb']:.0f} MB "
         f"(long/short {imp['peak_rss_mb'] / short['peak_rss_mb']:.2f}x)"
     )
+    _print_stages(*staged)
     print(
         f"ratio import/floor = {ratio:.2f}x (target >= {TARGET_RATIO}x): "
         f"{'PASS' if ratio >= TARGET_RATIO else 'FAIL'}"

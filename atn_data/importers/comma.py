@@ -551,11 +551,11 @@ def encode_frames(
     for frame in _frames(camera, indices):
         data = encode_planes(frame, options)
         if memory is not None and pos + len(data) <= end:
-            memory[pos : pos + len(data)] = data
+            memory[pos : pos + len(data)] = data  # OpenCV's buffer copied once, into the slot
             pos += len(data)
             out.append(len(data))
         else:
-            out.append(data)
+            out.append(data.tobytes())
     return out
 
 

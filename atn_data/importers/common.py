@@ -250,21 +250,26 @@ def is_current(
     return same_params and prov.source_files == portable(source_files)
 
 
-def encode_planes(chw_rgb: np.ndarray, options: ImportOptions) -> bytes:
-    """Encode one channels-first RGB frame once, as the recording will keep it. Merging the
-    planes in BGR order is one SIMD pass, where transpose + cvtColor would be two strided ones."""
-    return encode_bgr(cv2.merge((chw_rgb[2], chw_rgb[1], chw_rgb[0])), options)
+def encode_planes(chw_rgb: np.ndarray, options: ImportOptions) -> np.ndarray:
+    """Encode one channels-first RGB frame once, as the recording will keep it, as OpenCV's
+    buffer (uint8, byte-wide: copied once, where it goes). Merging the planes in BGR order is
+    one SIMD pass, where transpose + cvtColor would be two strided ones."""
+    return _encoded(cv2.merge((chw_rgb[2], chw_rgb[1], chw_rgb[0])), options)
 
 
 def encode_bgr(bgr: np.ndarray, options: ImportOptions) -> bytes:
     """Encode one decoded BGR frame (HxWx3, or HxW grey) once, as the recording will keep it."""
+    return _encoded(bgr, options).tobytes()
+
+
+def _encoded(bgr: np.ndarray, options: ImportOptions) -> np.ndarray:
     if options.image_format == "png":
         ok, buf = cv2.imencode(".png", bgr)
     else:
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, options.jpeg_quality])
     if not ok:
         raise RuntimeError("OpenCV failed to encode a frame")
-    return buf.tobytes()
+    return buf.reshape(-1)
 
 
 def open_source(path: Path, root: Path | None = None, limit: int | None = None) -> int:
