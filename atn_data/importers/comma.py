@@ -406,8 +406,9 @@ def _write_rows(
         for which, template, steer in ((full, _ROW_FULL, True), (bare, _ROW_BARE, False)):
             if not len(which):
                 continue
-            fields = [records[at[which, 1]].tolist(), texts["steering"][0][which].tolist()]
-            fields = fields if steer else []
+            fields = []
+            if steer:
+                fields += [records[at[which, 1]].tolist(), texts["steering"][0][which].tolist()]
             fields.append(records[at[which, 2]].tolist())
             fields += [texts[k][0][which].tolist() for k in _KINEMATICS_KEYS]
             fields.append(records[at[which, 3]].tolist())
@@ -424,8 +425,7 @@ def _write_rows(
         parts += logged[prev:]
         return parts
 
-    topics_of = slots
-    ok = writer.write_batch(_ROW_TOPICS, topics_of, t_ns[rows], lengths[rows, slots], assemble)
+    ok = writer.write_batch(_ROW_TOPICS, slots, t_ns[rows], lengths[rows, slots], assemble)
     if ok:
         frame_times.extend(t_ns[frame_rows].tolist())
     return ok
