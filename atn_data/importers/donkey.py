@@ -22,11 +22,13 @@ from __future__ import annotations
 import math
 import os
 import re
+import stat
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import blake3
 import numpy as np
 
 from atn_data.errors import (
@@ -37,6 +39,7 @@ from atn_data.errors import (
     UnsafePathError,
 )
 from atn_data.importers.common import (
+    MAX_IMAGE_BYTES,
     MAX_TABLE_BYTES,
     BackgroundHash,
     ImportJob,
@@ -122,6 +125,12 @@ def read_manifest(tub: Path) -> TubManifest:
 
 def source_files(job: ImportJob) -> list[dict[str, object]]:
     """Provenance entries of everything the tub is made of."""
+    images = folder_entry(job.sources["tub"] / IMAGES)
+    return table_entries(job) + ([images] if images else [])
+
+
+def table_entries(job: ImportJob) -> list[dict[str, object]]:
+    """Provenance entries of the tub's manifest, catalogs and catalog manifests."""
     tub = job.sources["tub"]
     manifest = read_manifest(tub)
     entries = [source_file_entry(tub / MANIFEST, root=tub)]
@@ -129,9 +138,6 @@ def source_files(job: ImportJob) -> list[dict[str, object]]:
         for p in (cat, cat.with_suffix(".catalog_manifest")):
             if p.is_file():
                 entries.append(source_file_entry(p, root=tub))
-    images = folder_entry(tub / IMAGES)
-    if images:
-        entries.append(images)
     return entries
 
 
@@ -204,13 +210,66 @@ def _time_ns(rec: _Record) -> int | None:
     return check_time_ns(int(t_ms) * 1_000_000, rec.catalog, f"{rec.where} `_timestamp_ms`")
 
 
-def _image(tub: Path, name: object, result: ImportResult) -> tuple[bytes, str] | None:
+class _Images:
+    """The tub's `images/` folder, resolved once and held open: an image that is a regular file
+    is opened by name in it without following a link; a link, or anything else, is opened the
+    checked way (`read_source`). Each digest is kept, so the folder's provenance entry reads
+    none of them again."""
+
+    def __init__(self, tub: Path) -> None:
+        self.tub, self.folder = tub, tub / IMAGES
+        self.digests: dict[str, str] = {}
+        self._fd: int | None = None
+        try:
+            real = self.folder.resolve(strict=True)
+            if real.is_relative_to(tub.resolve()):
+                flags = os.O_RDONLY | os.O_DIRECTORY | getattr(os, "O_CLOEXEC", 0)
+                self._fd = os.open(real, flags)
+        except (OSError, RuntimeError):  # no folder, not one, a loop: each read says
+            self._fd = None
+
+    def read(self, name: str) -> bytes:
+        data = self._plain(name)
+        if data is None:
+            data = read_source(self.folder / name, root=self.tub)
+        self.digests[name] = blake3.blake3(data).hexdigest()
+        return data
+
+    def _plain(self, name: str) -> bytes | None:
+        """The bytes of `name` when it is a regular file in the folder; None otherwise."""
+        if self._fd is None:
+            return None
+        flags = os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0)
+        try:
+            fd = os.open(name, flags, dir_fd=self._fd)
+        except FileNotFoundError:
+            raise
+        except OSError:  # a link (ELOOP), or unreadable: the checked way says what it is
+            return None
+        with os.fdopen(fd, "rb") as f:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_IMAGE_BYTES:
+                return None
+            os.set_blocking(fd, True)
+            data = f.read(MAX_IMAGE_BYTES + 1)
+        return data if len(data) <= MAX_IMAGE_BYTES else None
+
+    def __enter__(self) -> _Images:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def _image(images: _Images, name: object, result: ImportResult) -> tuple[bytes, str] | None:
     """A record's image bytes and format, or None (counted) when unusable."""
     if not isinstance(name, str) or not _IMAGE.match(name):
         result.skipped["records without an image name"] += 1
         return None
     try:
-        data = read_source(tub / IMAGES / name, root=tub)
+        data = images.read(name)
     except FileNotFoundError:
         result.skipped["records whose image is missing"] += 1
         return None
@@ -247,12 +306,12 @@ def watched_files(tub: Path) -> list[Path]:
 
 def _import(job, tub, out_path, options, progress, result, watch) -> ImportResult:
     manifest = read_manifest(tub)
-    hashes = BackgroundHash([], entries=lambda: source_files(job))
+    hashes = BackgroundHash([], entries=lambda: table_entries(job))
     scale = options.donkey_max_angle_deg
     times: list[int] = []
     modes: Counter = Counter()
     speed_key = next((k for k in SPEED_KEYS if k in manifest.inputs), None)
-    with RecordingWriter(out_path) as writer:
+    with RecordingWriter(out_path) as writer, _Images(tub) as images:
         for record in _records(tub, manifest, result):
             if progress:
                 progress(1)
@@ -261,7 +320,7 @@ def _import(job, tub, out_path, options, progress, result, watch) -> ImportResul
                 result.skipped["records without a timestamp"] += 1
                 continue
             fields = record.fields
-            image = _image(tub, fields.get("cam/image_array"), result)
+            image = _image(images, fields.get("cam/image_array"), result)
             if image is None:
                 continue
             mode = fields.get("user/mode")
@@ -285,6 +344,8 @@ def _import(job, tub, out_path, options, progress, result, watch) -> ImportResul
         dt = np.diff(np.asarray(times, dtype=np.int64))
         rate = round(1e9 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
         sources = hashes.result()
+        entry = folder_entry(images.folder, images.digests)
+        sources += [entry] if entry else []
         watch.check()  # the frames and the digests are of the files as they were at the start
         prov = make_provenance(
             job,

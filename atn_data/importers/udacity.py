@@ -292,16 +292,18 @@ def _sidecar(rec_dir: Path, result: ImportResult) -> dict[str, Truth]:
     return out
 
 
-def folder_entry(folder: Path) -> dict[str, object] | None:
+def folder_entry(folder: Path, known: dict[str, str] | None = None) -> dict[str, object] | None:
     """Provenance of an image folder: file count and one digest (`HASH_ALGORITHM`) over each
-    file's name and digest, in name order."""
+    file's name and digest, in name order. `known`: digests by name of files an import has
+    just read whole (and watched since), so they are not read a second time."""
     if not folder.is_dir():
         return None
     h = blake3.blake3()
     files = 0
+    known = known or {}
     for p in sorted(folder.iterdir()):
         try:
-            digest = hash_file(p, root=folder.parent)
+            digest = known.get(p.name) or hash_file(p, root=folder.parent)
         except (UnsafePathError, OSError):
             continue  # not a file the import would read: links outside, FIFOs, folders
         h.update(os.fsencode(p.name) + b"\0")

@@ -136,6 +136,33 @@ def test_reimport_is_byte_identical_and_the_tub_is_untouched(tmp_path):
     assert again.up_to_date
 
 
+def test_linked_images_are_read_inside_the_tub_only_and_hashed_as_a_fresh_listing(tmp_path):
+    """An image linked to another inside the tub is read through the link; one linked out of
+    the tub is refused and counted; the images' digest is the one a fresh listing gives."""
+    from atn_data.importers import current_sources
+
+    tub = tmp_path / "tub"
+    records = write_donkey_tub(tub, records=6)
+    images = tub / "images"
+    inside, outside = images / records[1]["cam/image_array"], images / records[3]["cam/image_array"]
+    inside.unlink()
+    inside.symlink_to(records[0]["cam/image_array"])
+    away = tmp_path / "elsewhere.jpg"
+    away.write_bytes(outside.read_bytes())
+    outside.unlink()
+    outside.symlink_to(away)
+    (images / "not-a-record.jpg").write_bytes(b"\xff\xd8 stray bytes")
+    result = _import(tub, tmp_path / "out")
+    assert result.frames == 5
+    assert result.skipped == {"images refused (links outside the recording folder)": 1}
+    frames = _messages(result.output, CAMERA_FRONT)
+    assert frames[1].value.data == (images / records[0]["cam/image_array"]).read_bytes()
+    with RecordingReader(result.output) as rec:
+        kept = rec.provenance().source_files
+    assert kept == current_sources(result.job)
+    assert _import(tub, tmp_path / "out").up_to_date
+
+
 @pytest.mark.parametrize(
     "mangle, match",
     [
