@@ -1,15 +1,26 @@
-"""Import speed and peak memory of each newer source kind (comma2k19, Udacity Challenge 2
-bags, DonkeyCar tubs) against its decode floor, measured in the same run.
+"""Import speed, CPU per frame and peak memory of each source kind besides the Comma format
+(comma2k19, Udacity Challenge 2 bags, DonkeyCar tubs, ROS 2 bags, LeRobot v3 episodes) and of
+the LeRobot export, each against its floor, measured in the same run at a size users have.
 
-The floor is what any importer of that kind must do, nothing else: comma2k19, decode the
-HEVC stream with PyAV, resize to 320x160 and JPEG-encode each frame; a bag, read and
-deserialize its camera and steering messages with rosbags; a tub, parse its catalog lines, read
-every image file and decode it at 1/8 scale (corrupt images must be found). Imports also hash
-their sources for the provenance; the floors do not. Every run is a process of its own, so its
-peak RSS is its own; each kind is imported at two clip lengths to show that memory stays flat
-in the length of a clip.
+Each floor is what any tool of that kind must do, nothing else. comma2k19: decode the HEVC
+stream with PyAV, resize to 320x160, JPEG-encode. bag: read and deserialize its camera and
+steering messages with rosbags. donkey: parse the catalog lines, read every image, decode it
+at 1/8 scale (corrupt images must be found). ros2: read and deserialize the roles' messages
+with rosbags, JPEG-encode the raw camera's frames (the layout keeps JPEG). lerobot: decode
+every camera's frames with PyAV, read the parquet's columns, resize to 320x160 and JPEG-encode.
+export: read each frame's JPEG from the shards, decode it, encode every camera with PyAV at
+the export's codec and settings. Imports also hash their sources for the provenance and write
+MCAP; the floors do not. Every run is a process of its own (its peak RSS its own); each kind
+runs at half its size and at its size, to show that memory stays flat in a clip's length.
 
-    .venv/bin/python benchmarks/import_kinds.py [--frames 300] [--kinds comma2k19,bag,donkey]
+Default sizes (front frames) and the sizes real ones have: a comma2k19 segment is 1,200 (60 s
+at 20 Hz); a Challenge 2 bag 4,400 (HMB_1) to 15,000 (HMB_6), 33,808 all bags together, here
+6,000 (the fixture holds a bag in memory while writing it); a DonkeyCar tub thousands, here
+5,000; a ROS 2 drive a few minutes at 10 Hz, here 3,000; a LeRobot episode hundreds to a few
+thousand frames, here 1,500 (three cameras); an export, a curated set of thousands, here 3,000.
+
+    .venv/bin/python benchmarks/import_kinds.py [--kinds comma2k19,bag,donkey,ros2,lerobot,export]
+        [--frames N] [--sizes bag=2000,ros2=600]
 """
 
 from __future__ import annotations
@@ -17,38 +28,73 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+TARGET_WALL, TARGET_CPU = 0.9, 1.3  # wall frames/s at least, CPU per frame at most, x floor
+SIZES = {
+    "comma2k19": 1200,
+    "bag": 6000,
+    "donkey": 5000,
+    "ros2": 3000,
+    "lerobot": 1500,
+    "export": 3000,
+}
 
-# VmHWM, the process's own peak: getrusage's ru_maxrss keeps the forking parent's across exec.
-_PEAK = """
+# The process's own peak (VmHWM: getrusage's ru_maxrss keeps the forking parent's across
+# exec) and the CPU of the timed section: every thread of the process plus its reaped
+# children (encode workers), with a check that none still runs.
+_PRELUDE = """
+import json, os, resource, sys, time
+from pathlib import Path
 def peak_rss_mb():
     for line in open("/proc/self/status"):
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
+def cpu_s():
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+def children_left():
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return False
+        if pid == 0:
+            return True
+def report(n, t0, c0):
+    dt, cpu, left = time.perf_counter() - t0, cpu_s() - c0, children_left()
+    print(json.dumps({"frames": n, "seconds": dt, "cpu_s": cpu, "rss_mb": peak_rss_mb(),
+                      "children_left": left}))
 """
 
 _IMPORT = (
-    _PEAK
+    _PRELUDE
     + """
-import json, sys, time
-from pathlib import Path
 from atn_data.importers import ImportOptions, discover, run_job
 (job,) = discover(Path(sys.argv[1]))
-t = time.perf_counter()
+c0 = cpu_s(); t0 = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
-dt = time.perf_counter() - t
-print(json.dumps({"frames": r.frames, "seconds": dt, "rss_mb": peak_rss_mb()}))
+report(r.frames, t0, c0)
+"""
+)
+
+_EXPORT = (
+    _PRELUDE
+    + """
+from atn_data.export import export
+c0 = cpu_s(); t0 = time.perf_counter()
+r = export(Path(sys.argv[1]), Path(sys.argv[2]), split="all", overwrite=True)
+report(r.frames, t0, c0)
 """
 )
 
 _FLOORS = {
     "comma2k19": """
-import av, cv2
 c = av.open(str(src / "video.hevc"), format="hevc")
 c.streams.video[0].thread_type = "AUTO"
 for f in c.decode(video=0):
@@ -57,7 +103,6 @@ for f in c.decode(video=0):
     n += 1
 """,
     "bag": """
-from rosbags.highlevel import AnyReader
 with AnyReader([src]) as r:
     conns = [c for c in r.connections if "camera" in c.topic or "steering" in c.topic]
     for conn, _, raw in r.messages(connections=conns):
@@ -65,8 +110,6 @@ with AnyReader([src]) as r:
         n += conn.topic.startswith("/center_camera")
 """,
     "donkey": """
-import json as j
-import cv2, numpy as np
 for cat in sorted(src.glob("catalog_*.catalog")):
     for line in open(cat, "rb"):
         rec = j.loads(line)
@@ -74,32 +117,106 @@ for cat in sorted(src.glob("catalog_*.catalog")):
         cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8)
         n += 1
 """,
+    "ros2": """
+with AnyReader([src], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+    for conn, _, raw in r.messages(connections=r.connections):
+        msg = r.deserialize(raw, conn.msgtype)
+        if conn.msgtype == "sensor_msgs/msg/Image":  # raw bgr8 rows, padded past width*3
+            rows = np.asarray(msg.data).reshape(msg.height, msg.step)[:, : msg.width * 3]
+            bgr = np.ascontiguousarray(rows.reshape(msg.height, msg.width, 3))
+            cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        n += conn.msgtype == "sensor_msgs/msg/CompressedImage"
+""",
+    "lerobot": """
+for f in sorted((src / "data").rglob("*.parquet")):
+    pq.read_table(f)
+for video in sorted((src / "videos").rglob("*.mp4")):
+    with av.open(str(video)) as c:
+        c.streams.video[0].thread_type = "AUTO"
+        for frame in c.decode(video=0):
+            bgr = frame.to_ndarray(format="bgr24")
+            small = cv2.resize(bgr, (320, 160), interpolation=cv2.INTER_AREA)
+            cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            n += "front" in video.parts[-3]
+""",
+    "export": """
+shards = ShardSet(src)
+m = shards.rows(None)
+fps = round(frame_rate_of(m.sort("segment", "log_time_ns")))
+cams = [p for p in ("frame", "left", "right")
+        if p == "frame" or (f"{p}_length" in m.columns and (m[f"{p}_length"] > 0).all())]
+fds = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for cam in cams:
+        out = av.open(f"{tmp}/{cam}.mp4", "w", options={"movflags": "faststart"})
+        with kept_scheduling():
+            stream = out.add_stream(CODEC, fps, options=dict(CODEC_OPTIONS))
+        stream.pix_fmt = PIX_FMT
+        stream.time_base = Fraction(1, fps)
+        for k, row in enumerate(m.select("shard", f"{cam}_offset", f"{cam}_length").iter_rows()):
+            shard, offset, length = row
+            if shard not in fds:
+                fds[shard] = os.open(shards.shard_dir / shard, os.O_RDONLY)
+            buf = os.pread(fds[shard], length, offset)
+            rgb = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR_RGB)
+            if k == 0:
+                stream.height, stream.width = rgb.shape[0] // 2 * 2, rgb.shape[1] // 2 * 2
+            frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+            frame.pts = k
+            with kept_scheduling():
+                packets = stream.encode(frame)
+            for p in packets:
+                out.mux(p)
+            n += cam == "frame"
+        with kept_scheduling():
+            for p in stream.encode():
+                out.mux(p)
+            out.close()
+""",
+}
+# What each floor imports, before its clock starts (the import's modules load in `discover`).
+_FLOOR_IMPORTS = {
+    "comma2k19": "import av, cv2",
+    "bag": "from rosbags.highlevel import AnyReader",
+    "donkey": "import json as j\nimport cv2, numpy as np",
+    "ros2": "import cv2, numpy as np\nfrom rosbags.highlevel import AnyReader\n"
+    "from rosbags.typesys import Stores, get_typestore",
+    "lerobot": "import av, cv2, pyarrow.parquet as pq",
+    "export": "import av, cv2, numpy as np\nfrom fractions import Fraction\n"
+    "from atn_data.export.lerobot_video import CODEC, CODEC_OPTIONS, PIX_FMT, kept_scheduling\n"
+    "from atn_data.shard_set import ShardSet, frame_rate_of",
 }
 _FLOOR = (
-    _PEAK.replace("{", "{{").replace("}", "}}")
+    _PRELUDE.replace("{", "{{").replace("}", "}}")
     + """
-import json, sys, time
-from pathlib import Path
+import tempfile
+{imports}
 src = Path(sys.argv[1]); n = 0
-t = time.perf_counter()
+c0 = cpu_s(); t0 = time.perf_counter()
 {body}
-dt = time.perf_counter() - t
-print(json.dumps({{"frames": n, "seconds": dt, "rss_mb": peak_rss_mb()}}))
+report(n, t0, c0)
 """
 )
 
 
 def _run(code: str, *args: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "SVT_LOG": "1"}
     proc = subprocess.run(
-        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env
     )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    if proc.returncode:
+        raise SystemExit(f"a benchmark child failed:\n{proc.stderr[-3000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if out["children_left"]:
+        raise SystemExit("a child process still ran after the timed section: CPU uncounted")
+    return out
 
 
 def make(kind: str, root: Path, frames: int) -> Path:
-    """A source of `kind` holding `frames` front-camera frames, written as the real tool does."""
+    """A source of `kind` holding `frames` front-camera frames, written as the real tool does
+    (the tests' fixtures); for `export`, curated shards of a recording of that many frames."""
     sys.path.insert(0, str(ROOT))
+    root.mkdir(parents=True, exist_ok=True)
     if kind == "comma2k19":
         from tests.fixtures.comma2k19 import write_segment
 
@@ -107,37 +224,94 @@ def make(kind: str, root: Path, frames: int) -> Path:
     if kind == "bag":
         from tests.fixtures.ros_bags import CAMERA_HZ, write_udacity_bag
 
-        root.mkdir(parents=True, exist_ok=True)
         write_udacity_bag(root / "HMB_1.bag", seconds=frames / CAMERA_HZ)
         return root / "HMB_1.bag"
-    from tests.fixtures.donkey_tub import write_donkey_tub
+    if kind == "donkey":
+        from tests.fixtures.donkey_tub import write_donkey_tub
 
-    write_donkey_tub(root / "tub", records=frames, size=(120, 160))
-    return root / "tub"
+        write_donkey_tub(root / "tub", records=frames, size=(120, 160))
+        return root / "tub"
+    if kind == "ros2":
+        from tests.fixtures.ros2_bags import CAMERA_HZ, write_ros2_bag
+
+        write_ros2_bag(root / "drive", profile="autoware", seconds=frames / CAMERA_HZ)
+        return root / "drive"
+    if kind == "lerobot":
+        from tests.fixtures.lerobot_v3 import write_lerobot_v3
+
+        write_lerobot_v3(root / "dataset", lengths=(frames,), style="atn")
+        return root / "dataset"
+    from atn_data.curate import CurateConfig, curate
+    from tests.fixtures.training import write_udacity_like
+
+    rec = write_udacity_like(root / "drive.mcap", "drive-1", frames / 15.0, 1, sides=True)
+    curate([rec], root / "shards", CurateConfig(min_segment_s=1.0, balance="none"))
+    return root / "shards"
+
+
+def _measure(kind: str, src: Path, out: Path) -> tuple[dict, dict]:
+    code = _EXPORT if kind == "export" else _IMPORT
+    target = out / "ds" if kind == "export" else out
+    return _run(code, str(src), str(target)), _run(
+        _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind]), str(src)
+    )
+
+
+def _sizes(args: argparse.Namespace) -> dict[str, int]:
+    sizes = dict(SIZES)
+    if args.frames:
+        sizes = dict.fromkeys(sizes, args.frames)
+    for item in filter(None, args.sizes.split(",")):
+        name, _, value = item.partition("=")
+        if name not in sizes:
+            raise SystemExit(f"--sizes: no kind {name!r} ({', '.join(SIZES)})")
+        sizes[name] = int(value)
+    return sizes
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=300, help="frames of the shorter clip")
-    ap.add_argument("--kinds", default="comma2k19,bag,donkey")
+    ap.add_argument("--kinds", default=",".join(SIZES), help="kinds to run, comma-separated")
+    ap.add_argument("--frames", type=int, default=0, help="one size for every kind")
+    ap.add_argument("--sizes", default="", help="per-kind sizes, as bag=2000,ros2=600")
     args = ap.parse_args()
+    kinds = args.kinds.split(",")
+    if unknown := [k for k in kinds if k not in SIZES]:
+        raise SystemExit(f"--kinds: no kind {unknown[0]!r} ({', '.join(SIZES)})")
+    sizes = _sizes(args)
     load = os.getloadavg()[0]
-    print(f"load average {load:.1f} on {os.cpu_count()} CPUs; frames/s and peak RSS per process")
-    print(f"{'kind':10} {'frames':>7} {'import/s':>9} {'floor/s':>8} {'ratio':>6} {'RSS MB':>7}")
+    print(f"load average {load:.1f} on {os.cpu_count()} CPUs; each side a process of its own")
+    print(
+        f"{'kind':10} {'frames':>7} {'import/s':>9} {'floor/s':>8} {'wall':>6} "
+        f"{'CPU us/f':>9} {'floor us':>9} {'CPU':>6} {'RSS MB':>7} {'floor MB':>8}"
+    )
+    verdicts = []
     with tempfile.TemporaryDirectory() as tmp:
-        for kind in args.kinds.split(","):
+        for kind in kinds:
             rss = []
-            for frames in (args.frames, 2 * args.frames):
-                src = make(kind, Path(tmp) / f"{kind}-{frames}", frames)
-                imp = _run(_IMPORT, str(src), str(Path(tmp) / "out"))
-                floor = _run(_FLOOR.format(body=_FLOORS[kind]), str(src))
+            for frames in (sizes[kind] // 2, sizes[kind]):
+                base = Path(tmp) / f"{kind}-{frames}"
+                src = make(kind, base / "src", frames)
+                imp, floor = _measure(kind, src, base / "out")
                 a, b = imp["frames"] / imp["seconds"], floor["frames"] / floor["seconds"]
+                ca, cb = (r["cpu_s"] / r["frames"] * 1e6 for r in (imp, floor))
+                wall, cpu = a / b, ca / cb
                 rss.append(imp["rss_mb"])
                 print(
-                    f"{kind:10} {imp['frames']:7d} {a:9.1f} {b:8.1f} {a / b:6.2f} "
-                    f"{imp['rss_mb']:7.0f}  (floor RSS {floor['rss_mb']:.0f} MB)"
+                    f"{kind:10} {imp['frames']:7d} {a:9.1f} {b:8.1f} {wall:5.2f}x "
+                    f"{ca:9.0f} {cb:9.0f} {cpu:5.2f}x {imp['rss_mb']:7.0f} {floor['rss_mb']:8.0f}",
+                    flush=True,
                 )
-            print(f"{kind:10} peak RSS x{rss[1] / rss[0]:.2f} for twice the clip length")
+            growth = rss[1] / rss[0]
+            ok = wall >= TARGET_WALL and cpu <= TARGET_CPU
+            verdicts.append(
+                f"{kind:10} {'PASS' if ok else 'FAIL'}: wall {wall:.2f}x (>= {TARGET_WALL}x), "
+                f"CPU per frame {cpu:.2f}x (<= {TARGET_CPU}x) at {sizes[kind]} frames; "
+                f"peak RSS x{growth:.2f} for twice the length"
+            )
+            shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind] // 2}", ignore_errors=True)
+            shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind]}", ignore_errors=True)
+    print("\n".join(verdicts))
 
 
 if __name__ == "__main__":
