@@ -79,6 +79,7 @@ _MORE_ENCODINGS = {
     "yuyv": (2, "COLOR_YUV2BGR_YUY2"),
 }
 CLOCK_SLACK_NS = 1_000_000_000  # camera and steering times this far apart still overlap
+_CONVERT = {"speed": speed_mps, "yaw_rate": yaw_rate_dps, "accel": accel_mps2}
 
 
 # -- values -------------------------------------------------------------------------------------
@@ -123,18 +124,21 @@ def raw_image(msg: object, bag: Path, topic: str, t: int) -> np.ndarray | None:
     channels = _RAW_CHANNELS.get(enc) or (more[0] if more else None)
     if channels is None:
         return None
-    where = f"{printable(topic)} image at {t} ns"
     size = np.asarray(msg.data).size
+
+    def bad(problem: str) -> BadFieldError:  # the message made only for a bad frame
+        return BadFieldError(bag, f"{printable(topic)} image at {t} ns{problem}")
+
     if h <= 0 or w <= 0 or h * w > MAX_PIXELS:
-        raise BadFieldError(bag, f"{where} declares {w}x{h} pixels")
+        raise bad(f" declares {w}x{h} pixels")
     if step < w * channels:
-        raise BadFieldError(bag, f"{where}: step {step} is shorter than a row of {w} {enc} pixels")
+        raise bad(f": step {step} is shorter than a row of {w} {enc} pixels")
     if h * step > size:
-        raise BadFieldError(bag, f"{where}: height*step is {h * step} bytes, it holds {size}")
+        raise bad(f": height*step is {h * step} bytes, it holds {size}")
     if more is None:
         return raw_to_bgr(msg)
     if channels == 2 and w % 2:
-        raise BadFieldError(bag, f"{where}: {enc} needs an even width, not {w}")
+        raise bad(f": {enc} needs an even width, not {w}")
     import cv2
 
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -240,10 +244,8 @@ class _Run:
                     lo, hi = self.steer_span or (t, t)
                     self.steer_span = (min(lo, t), max(hi, t))
             else:
-                convert = {"speed": speed_mps, "yaw_rate": yaw_rate_dps, "accel": accel_mps2}
-                self.latest[name] = _Latest(
-                    t, None if value is None else convert[name](value, sig.role)
-                )
+                convert = _CONVERT[name]
+                self.latest[name] = _Latest(t, None if value is None else convert(value, sig.role))
         if conn.topic == self.driver:
             fresh = {n: v.value if abs(t - v.t_ns) <= KINEMATICS_HOLD_NS else None
                      for n, v in self.latest.items()}  # fmt: skip

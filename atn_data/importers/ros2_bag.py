@@ -132,8 +132,13 @@ class CheckedBag:
         except AtnDataError:
             raise
         except Exception as exc:  # noqa: BLE001 - each is the bag's fault, said in one line
-            self.watch.check()
-            raise BadFieldError(self.bag, printable(f"{what} ({_short(exc)})")) from exc
+            raise self.failure(what, exc) from exc
+
+    def failure(self, what: str, exc: Exception) -> AtnDataError:
+        """What `guard` raises for `exc`: ChangedSourceError when a file changed, else one
+        BadFieldError naming the bag (the per-message paths raise it without a `with`)."""
+        self.watch.check()
+        return BadFieldError(self.bag, printable(f"{what} ({_short(exc)})"))
 
     def check_one_type(self, topics: set[str]) -> None:
         """Each of `topics` carries one message type (a role reads the fields of one)."""
@@ -154,11 +159,14 @@ class CheckedBag:
             conns = [c for c in self.reader.connections if c.topic in topics]
             it = self.reader.messages(connections=conns) if conns else iter(())
         while True:
-            with self.guard("damaged ROS 2 bag"):
-                try:
-                    item = next(it)
-                except StopIteration:
-                    return
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except AtnDataError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - as `guard`, without a `with` a message
+                raise self.failure("damaged ROS 2 bag", exc) from exc
             log_ns = item[1]
             if isinstance(log_ns, bool) or not isinstance(log_ns, int) or not 0 <= log_ns < 2**63:
                 shown = printable(repr(log_ns), 40)
@@ -170,8 +178,13 @@ class CheckedBag:
             yield item
 
     def decode(self, conn, log_ns: int, raw: bytes) -> object:
-        with self.guard(f"{conn.topic} message at {log_ns} ns does not decode as {conn.msgtype}"):
+        try:
             return self.reader.deserialize(raw, conn.msgtype)
+        except AtnDataError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - as `guard`, without a `with` a message
+            what = f"{conn.topic} message at {log_ns} ns does not decode as {conn.msgtype}"
+            raise self.failure(what, exc) from exc
 
 
 def check_mcap_sizes(path: Path) -> None:
