@@ -3,11 +3,12 @@
 the LeRobot export, each against its floor, measured in the same run at a size users have.
 
 Each floor is what any tool of that kind must do, nothing else. comma2k19: decode the HEVC
-stream with PyAV, resize to 320x160, JPEG-encode. bag: read and deserialize its camera and
-steering messages with rosbags. donkey: parse the catalog lines, read every image, decode it
-at 1/8 scale (corrupt images must be found). ros2: read and deserialize the roles' messages
-with rosbags, JPEG-encode the raw camera's frames (the layout keeps JPEG). lerobot: decode
-every camera's frames with PyAV, read the parquet's columns, resize to 320x160 and JPEG-encode.
+stream with PyAV, resize to 320x160, JPEG-encode. bag: read and deserialize its camera,
+steering and IMU messages with rosbags. donkey: parse the catalog lines, read every image.
+ros2: read and deserialize the roles' messages with rosbags, JPEG-encode the raw camera's
+frames (the layout keeps JPEG). Where JPEGs pass through untouched (bag, donkey, ros2), the
+floor decodes each front frame at 1/8 scale, as the import must to find corrupt ones. lerobot:
+decode every camera's frames with PyAV, read the parquet, resize to 320x160, JPEG-encode.
 export: read each frame's JPEG from the shards, decode it, encode every camera with PyAV at
 the export's codec and settings. Imports also hash their sources for the provenance and write
 MCAP; the floors do not. Every run is a process of its own (its peak RSS its own); each kind
@@ -87,6 +88,7 @@ _EXPORT = (
     _PRELUDE
     + """
 from atn_data.export import export
+import atn_data.export.lerobot  # loaded before the clock, as `discover` loads an importer
 c0 = cpu_s(); t0 = time.perf_counter()
 r = export(Path(sys.argv[1]), Path(sys.argv[2]), split="all", overwrite=True)
 report(r.frames, t0, c0)
@@ -104,10 +106,13 @@ for f in c.decode(video=0):
 """,
     "bag": """
 with AnyReader([src]) as r:
-    conns = [c for c in r.connections if "camera" in c.topic or "steering" in c.topic]
+    roles = ("camera", "steering", "imu")  # what the import reads: gps and the rest it leaves
+    conns = [c for c in r.connections if any(k in c.topic for k in roles)]
     for conn, _, raw in r.messages(connections=conns):
-        r.deserialize(raw, conn.msgtype)
-        n += conn.topic.startswith("/center_camera")
+        msg = r.deserialize(raw, conn.msgtype)
+        if conn.topic.startswith("/center_camera"):
+            cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            n += 1
 """,
     "donkey": """
 for cat in sorted(src.glob("catalog_*.catalog")):
@@ -125,7 +130,9 @@ with AnyReader([src], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
             rows = np.asarray(msg.data).reshape(msg.height, msg.step)[:, : msg.width * 3]
             bgr = np.ascontiguousarray(rows.reshape(msg.height, msg.width, 3))
             cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        n += conn.msgtype == "sensor_msgs/msg/CompressedImage"
+        elif conn.msgtype == "sensor_msgs/msg/CompressedImage":
+            cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            n += 1
 """,
     "lerobot": """
 for f in sorted((src / "data").rglob("*.parquet")):
@@ -177,7 +184,7 @@ with tempfile.TemporaryDirectory() as tmp:
 # What each floor imports, before its clock starts (the import's modules load in `discover`).
 _FLOOR_IMPORTS = {
     "comma2k19": "import av, cv2",
-    "bag": "from rosbags.highlevel import AnyReader",
+    "bag": "import cv2, numpy as np\nfrom rosbags.highlevel import AnyReader",
     "donkey": "import json as j\nimport cv2, numpy as np",
     "ros2": "import cv2, numpy as np\nfrom rosbags.highlevel import AnyReader\n"
     "from rosbags.typesys import Stores, get_typestore",
