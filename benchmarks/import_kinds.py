@@ -21,7 +21,11 @@ at 20 Hz); a Challenge 2 bag 4,400 (HMB_1) to 15,000 (HMB_6), 33,808 all bags to
 thousand frames, here 1,500 (three cameras); an export, a curated set of thousands, here 3,000.
 
     .venv/bin/python benchmarks/import_kinds.py [--kinds comma2k19,bag,donkey,ros2,lerobot,export]
-        [--frames N] [--sizes bag=2000,ros2=600]
+        [--frames N] [--sizes bag=2000,ros2=600] [--repeat 1]
+
+The last lines say PASS or FAIL for each kind: wall frames/s at least 0.9x the floor's, CPU per
+frame at most 1.3x, peak RSS at most 1.1x at twice the length. On a shared machine the ratios
+move with what else runs; `--repeat 3` takes medians of alternating runs.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -37,6 +42,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_WALL, TARGET_CPU = 0.9, 1.3  # wall frames/s at least, CPU per frame at most, x floor
+TARGET_RSS_GROWTH = 1.1  # peak RSS at the full length against half of it, at most
 SIZES = {
     "comma2k19": 1200,
     "bag": 6000,
@@ -77,6 +83,7 @@ _IMPORT = (
     _PRELUDE
     + """
 from atn_data.importers import ImportOptions, discover, run_job
+exec(sys.argv[3])  # the floor's libraries, loaded before the clock on both sides
 (job,) = discover(Path(sys.argv[1]))
 c0 = cpu_s(); t0 = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
@@ -89,6 +96,7 @@ _EXPORT = (
     + """
 from atn_data.export import export
 import atn_data.export.lerobot  # loaded before the clock, as `discover` loads an importer
+exec(sys.argv[3])  # the floor's libraries, loaded before the clock on both sides
 c0 = cpu_s(); t0 = time.perf_counter()
 r = export(Path(sys.argv[1]), Path(sys.argv[2]), split="all", overwrite=True)
 report(r.frames, t0, c0)
@@ -256,12 +264,22 @@ def make(kind: str, root: Path, frames: int) -> Path:
     return root / "shards"
 
 
-def _measure(kind: str, src: Path, out: Path) -> tuple[dict, dict]:
+def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict]:
+    """The import's and the floor's runs, alternating, `repeat` times: the median time and
+    CPU of each side, its highest peak RSS."""
     code = _EXPORT if kind == "export" else _IMPORT
     target = out / "ds" if kind == "export" else out
-    return _run(code, str(src), str(target)), _run(
-        _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind]), str(src)
-    )
+    floor = _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind])
+    runs: tuple[list[dict], list[dict]] = ([], [])
+    for _ in range(repeat):
+        runs[0].append(_run(code, str(src), str(target), _FLOOR_IMPORTS[kind]))
+        runs[1].append(_run(floor, str(src)))
+    return _median(runs[0]), _median(runs[1])
+
+
+def _median(runs: list[dict]) -> dict:
+    out = {k: statistics.median(r[k] for r in runs) for k in ("seconds", "cpu_s")}
+    return {**out, "frames": runs[0]["frames"], "rss_mb": max(r["rss_mb"] for r in runs)}
 
 
 def _sizes(args: argparse.Namespace) -> dict[str, int]:
@@ -281,6 +299,7 @@ def main() -> None:
     ap.add_argument("--kinds", default=",".join(SIZES), help="kinds to run, comma-separated")
     ap.add_argument("--frames", type=int, default=0, help="one size for every kind")
     ap.add_argument("--sizes", default="", help="per-kind sizes, as bag=2000,ros2=600")
+    ap.add_argument("--repeat", type=int, default=1, help="alternating runs of each side")
     args = ap.parse_args()
     kinds = args.kinds.split(",")
     if unknown := [k for k in kinds if k not in SIZES]:
@@ -299,7 +318,12 @@ def main() -> None:
             for frames in (sizes[kind] // 2, sizes[kind]):
                 base = Path(tmp) / f"{kind}-{frames}"
                 src = make(kind, base / "src", frames)
-                imp, floor = _measure(kind, src, base / "out")
+                imp, floor = _measure(kind, src, base / "out", args.repeat)
+                if imp["frames"] != floor["frames"]:
+                    print(
+                        f"{kind}: the import kept {imp['frames']} frames, the floor read "
+                        f"{floor['frames']}"
+                    )
                 a, b = imp["frames"] / imp["seconds"], floor["frames"] / floor["seconds"]
                 ca, cb = (r["cpu_s"] / r["frames"] * 1e6 for r in (imp, floor))
                 wall, cpu = a / b, ca / cb
@@ -310,11 +334,11 @@ def main() -> None:
                     flush=True,
                 )
             growth = rss[1] / rss[0]
-            ok = wall >= TARGET_WALL and cpu <= TARGET_CPU
+            ok = wall >= TARGET_WALL and cpu <= TARGET_CPU and growth <= TARGET_RSS_GROWTH
             verdicts.append(
                 f"{kind:10} {'PASS' if ok else 'FAIL'}: wall {wall:.2f}x (>= {TARGET_WALL}x), "
                 f"CPU per frame {cpu:.2f}x (<= {TARGET_CPU}x) at {sizes[kind]} frames; "
-                f"peak RSS x{growth:.2f} for twice the length"
+                f"peak RSS x{growth:.2f} for twice the length (<= {TARGET_RSS_GROWTH})"
             )
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind] // 2}", ignore_errors=True)
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind]}", ignore_errors=True)
