@@ -111,12 +111,37 @@ def _check_reusable(run: Path, shards: ShardSet, model: ModelConfig, tcfg: Train
             f"{'frozen' if tcfg.freeze_segnet else 'fine-tuned'}: pick another --out or "
             f"{'pass' if had_frozen else 'leave out'} --freeze-segnet",
         )
+    _check_same_mix(run, record, tcfg)
     had, want = _flow_kind(model_config_of_run(record.model)), _flow_kind(model)
     if want is not None and had != want:
         raise BadInputError(
             run,
             f"trained with {had} flow, asked {want}: pick another --out or pass "
             f"{'--flow-raw' if had == 'raw' else 'no --flow-raw'} to match",
+        )
+
+
+def _check_same_mix(run: Path, record: RunRecord, tcfg: TrainConfig) -> None:
+    """A finished row is reused only if it mixed in the same segmentation set (the same bytes),
+    with the same weight and batch, or none when none is asked."""
+    had = record.raw.get("seg_mix")
+    if not tcfg.seg_mix or tcfg.seg_mix_weight == 0:
+        if had and had.get("weight"):
+            raise BadInputError(
+                run, f"trained mixing in {had['set']}, asked no --seg-mix: pick another --out"
+            )
+        return
+    from atn_model import pretrain, seg_mix
+
+    path = seg_mix.set_file(tcfg.seg_mix).resolve()
+    asked = {"set": str(path), "weight": tcfg.seg_mix_weight, "batch": tcfg.seg_mix_batch}
+    stored = {k: (had or {}).get(k) for k in asked}
+    if stored != asked or had.get("sha256") != pretrain.file_sha256(path):
+        what = f"mixing in {had['set']} (weight {had['weight']:g})" if had else "no --seg-mix"
+        raise BadInputError(
+            run,
+            f"trained with {what}, asked {path} (weight {tcfg.seg_mix_weight:g}): pick another "
+            "--out or pass the same --seg-mix",
         )
 
 
@@ -140,6 +165,8 @@ def _train_row(
     if row.model.model == "atn" and acfg.init_from:
         tcfg.init_from = acfg.init_from
         tcfg.freeze_segnet = acfg.freeze_segnet and row.model.seg
+    if row.model.model == "atn" and row.model.seg and acfg.seg_mix:
+        tcfg.seg_mix = acfg.seg_mix
     if _complete(run, acfg.train.epochs):
         _check_reusable(run, shards, model, tcfg)
         log(f"{row.name}: reusing {run}")
@@ -381,7 +408,18 @@ def _settings(acfg: AblateConfig) -> Settings:
         pretrained=acfg.pretrained or {},
         init_from=acfg.init_from,
         freeze_segnet=acfg.freeze_segnet,
+        seg_mix=_mix_file(acfg),
+        seg_mix_weight=t.seg_mix_weight if acfg.seg_mix else None,
     )
+
+
+def _mix_file(acfg: AblateConfig) -> str | None:
+    """The segmentation set file the ATN rows mix in, by absolute path (None: none)."""
+    if not acfg.seg_mix:
+        return None
+    from atn_model import seg_mix
+
+    return str(seg_mix.set_file(acfg.seg_mix).resolve())
 
 
 def ablate(
@@ -390,6 +428,11 @@ def ablate(
     """Run the selected rows on the given datasets; write table.md and table.json to `out`."""
     if acfg.sim is None and acfg.comma is None:
         raise BadInputError(acfg.out, "give simulator shards (--sim) and/or Comma shards (--comma)")
+    if acfg.seg_mix:  # refused before any row trains, as train refuses it
+        from atn_model import seg_mix
+
+        tcfg = replace(acfg.train, seg_mix=acfg.seg_mix, freeze_segnet=acfg.freeze_segnet)
+        seg_mix.open_mix(seg_mix.check(ModelConfig(), tcfg))
     columns = {}
     if acfg.sim is not None:
         columns["sim"] = run_column("sim", acfg.sim, acfg, progress, log)

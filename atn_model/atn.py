@@ -336,6 +336,9 @@ class ATN(nn.Module):
             )
         else:
             steering = self.decode(feats)
+        if "mix_frames" in batch and self.segnet is not None:
+            # a segmentation set's frames mixed into training (`train --seg-mix`): SegNet alone
+            out["mix_seg_logits"] = self.segment(self.image_input(batch["mix_frames"]))[0]
         return {"steering": steering, **out}
 
     def _encode_windows(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:

@@ -160,6 +160,13 @@ class TrainConfig:
     # scenery (`atn-data pretrain`) keeps the classes the training track lacks (buildings),
     # which fine-tuning on that track's labels alone erases.
     freeze_segnet: bool = False
+    # A segmentation set (`atn-data pretrain`'s, or a run folder holding one) whose training
+    # frames are mixed into every step, so a fine-tuned SegNet keeps the classes the shards lack
+    # while it learns their scenery: `seg_mix_batch` frames a step, their cross-entropy weighted
+    # `seg_mix_weight` in the loss (0: none drawn). None: off.
+    seg_mix: str | None = None
+    seg_mix_weight: float = 0.5
+    seg_mix_batch: int = 8
     rrd_frames: int = 4
     # Side cameras (NVIDIA's recovery data): each training window is read from the front, left
     # or right camera, the side ones labelled steering +/- this correction (degrees, in the
@@ -182,6 +189,8 @@ class TrainConfig:
             raise ValueError("side-cameras must be >= 0 degrees (0 disables)")
         if self.side_offset_m is not None and not self.side_offset_m > 0:
             raise ValueError("side-offset-m must be > 0")
+        if not self.seg_mix_weight >= 0 or self.seg_mix_batch < 1:
+            raise ValueError("seg-mix-weight must be >= 0 and seg-mix-batch >= 1")
 
 
 # The built-in simulator's tracks evaluation drives in closed loop, in Table 1's order.
@@ -290,6 +299,9 @@ class AblateConfig:
     # as the paper pretrains SegNet before fine-tuning); None: from scratch.
     init_from: str | None = None
     freeze_segnet: bool = False  # ATN rows with SegNet keep init_from's SegNet as loaded
+    # ATN rows with SegNet mix this segmentation set's frames into training (`TrainConfig`'s
+    # seg_mix; its weight and batch are `train`'s).
+    seg_mix: str | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.rows) - set(ROW_KEYS)

@@ -134,6 +134,13 @@ def open_set(
             raise output_error(path, exc) from exc
         mb, secs = path.stat().st_size / 1e6, time.perf_counter() - t0
         log(f"rendered {len(plan)} samples into {path} ({mb:.1f} MB, {secs:.0f} s)")
+    return read_set(path)
+
+
+def read_set(path: Path, splits: tuple[str, ...] = ("train", "heldout")) -> segset.SegmentationSet:
+    """The segmentation set file at `path`, read sample by sample; refused when it is not one,
+    holds a road of the sample's test drives, or has no samples in one of `splits`."""
+    path = Path(path)
     if path.is_dir():
         raise BadInputError(path, "is a folder, not a segmentation set file")
     try:
@@ -146,7 +153,7 @@ def open_set(
         raise BadInputError(
             path, f"holds a road the sample's test drives use ({kind} seed {seed}); refusing it"
         )
-    for split in ("train", "heldout"):
+    for split in splits:
         if not ds.indices(split):
             raise BadInputError(path, f"has no {split} samples")
     return ds
@@ -394,7 +401,7 @@ def pretrain(
             "pretrain": to_dict(pcfg),
             "set": {
                 "path": str(ds.path.resolve()),
-                "sha256": _file_sha256(ds.path),
+                "sha256": file_sha256(ds.path),
                 "samples": len(ds),
                 "train": len(train_idx),
                 "heldout": len(ds.indices("heldout")),
@@ -494,7 +501,7 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     import hashlib
 
     h = hashlib.sha256()

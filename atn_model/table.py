@@ -47,6 +47,8 @@ class Settings:
     pretrained: dict[str, str | None] = field(default_factory=dict)
     init_from: str | None = None
     freeze_segnet: bool = False
+    seg_mix: str | None = None
+    seg_mix_weight: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -56,6 +58,8 @@ class Settings:
             "pretrained": self.pretrained,
             "init_from": self.init_from,
             "freeze_segnet": self.freeze_segnet,
+            "seg_mix": self.seg_mix,
+            "seg_mix_weight": self.seg_mix_weight,
         }
 
     @classmethod
@@ -163,12 +167,17 @@ def closed_loop_note(columns: dict[str, str], settings: Settings) -> list[str]:
 
 
 def init_note(settings: Settings) -> list[str]:
-    """Where the ATN rows' weights started, when not from scratch."""
-    src = settings.init_from
-    if not src:
-        return []
-    frozen = " SegNet is held as loaded (--freeze-segnet)." if settings.freeze_segnet else ""
-    return [
-        f"ATN rows start from the SegNet and backbone of {src} (`atn-data pretrain`, as the "
-        f"paper pretrains SegNet before fine-tuning); NVIDIA from scratch.{frozen}"
-    ]
+    """Where the ATN rows' weights started, when not from scratch, and what SegNet trained on."""
+    src, notes = settings.init_from, []
+    if src:
+        frozen = " SegNet is held as loaded (--freeze-segnet)." if settings.freeze_segnet else ""
+        notes.append(
+            f"ATN rows start from the SegNet and backbone of {src} (`atn-data pretrain`, as the "
+            f"paper pretrains SegNet before fine-tuning); NVIDIA from scratch.{frozen}"
+        )
+    if settings.seg_mix:
+        notes.append(
+            f"ATN rows with SegNet mix the frames of {settings.seg_mix} into every step "
+            f"(--seg-mix, cross-entropy weight {settings.seg_mix_weight:g})."
+        )
+    return notes

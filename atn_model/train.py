@@ -8,12 +8,13 @@ present, DistributedDataParallel under torchrun.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -47,6 +48,9 @@ from atn_model.devices import Dist, all_sum, init_distributed, resolve_device
 from atn_model.models import build_model
 from atn_model.normalisation import Normalisation, fit_normalisation, normalisation_of_run
 from atn_model.rerun_log import TrainLog
+
+if TYPE_CHECKING:
+    from atn_model.seg_mix import SegMix
 
 # -- data -------------------------------------------------------------------------------------
 
@@ -216,16 +220,24 @@ def drop_kinematics(batch: dict[str, Tensor], p: float, gen: torch.Generator) ->
 # -- losses -----------------------------------------------------------------------------------
 
 
+def seg_frame_losses(logits: Tensor, labels: Tensor, mcfg: ModelConfig) -> Tensor:
+    """Per-frame mean cross-entropy of SegNet's logits (N, K, h, w) against uint8 (N, H, W)
+    class ids, cropped and resized (nearest) as the model's input is."""
+    target = preprocess.labels(labels, mcfg, logits.shape[-2:])
+    return F.cross_entropy(logits, target, reduction="none").mean(dim=(1, 2))
+
+
 def losses(
     out: dict[str, Tensor], batch: dict[str, Tensor], mcfg: ModelConfig, tcfg: TrainConfig
 ) -> dict[str, Tensor]:
     """Steering MSE (in units of `steer_norm_deg`, every frame of the window), segmentation
-    cross-entropy on frames with labels, and the learned flow's end-point error against DIS."""
+    cross-entropy on frames with labels, the learned flow's end-point error against DIS, and
+    the cross-entropy on a segmentation set's frames mixed in (`seg_mix`)."""
     w = out["steering"].shape[1]
     human = batch["steering"][:, -w:]
     steer = (((out["steering"] - human) / tcfg.steer_norm_deg) ** 2).mean()
     zero = steer.new_zeros(())
-    seg, flow = zero, zero
+    seg, flow, mix = zero, zero, zero
     # Auxiliary outputs are per window frame (B * w), or per encoded frame of a run batch, each
     # counted once for every window frame it is (`window_encoded`): the same loss either way.
     shared = "window_encoded" in out
@@ -235,8 +247,7 @@ def losses(
             labels, frame_mask = batch["labels"][out["encoded"]], batch["labels_mask"]
         else:
             labels = batch["labels"][:, -w:].flatten(0, 1)
-        target = preprocess.labels(labels, mcfg, logits.shape[-2:])
-        per_frame = F.cross_entropy(logits, target, reduction="none").mean(dim=(1, 2))
+        per_frame = seg_frame_losses(logits, labels, mcfg)
         if shared:
             per_frame = rows_at(per_frame, out["window_encoded"]).flatten()
             mask = frame_mask[out["encoded"]][out["window_encoded"]].flatten()
@@ -251,8 +262,10 @@ def losses(
         else:
             target = preprocess.flow(batch["flow"][:, -w:].flatten(0, 1), mcfg)
             flow = (out["flow"] - target).norm(dim=1).mean()
-    total = steer + tcfg.seg_weight * seg + tcfg.flow_weight * flow
-    return {"loss": total, "steer": steer, "seg": seg, "flow": flow}
+    if "mix_seg_logits" in out and "mix_labels" in batch:
+        mix = seg_frame_losses(out["mix_seg_logits"], batch["mix_labels"], mcfg).mean()
+    total = steer + tcfg.seg_weight * seg + tcfg.flow_weight * flow + tcfg.seg_mix_weight * mix
+    return {"loss": total, "steer": steer, "seg": seg, "flow": flow, "seg_mix": mix}
 
 
 # -- the loop ---------------------------------------------------------------------------------
@@ -455,6 +468,7 @@ class Setup:
     config: dict[str, Any]
     history: list[dict[str, Any]]
     start: int
+    mix: SegMix | None = None  # the segmentation set training mixes in (`--seg-mix`)
 
     @property
     def model(self) -> nn.Module:
@@ -554,6 +568,7 @@ def set_up(
     record = None
     if resume:
         mcfg, tcfg, record = _resumed_configs(folder, tcfg)
+    tcfg, mix = _open_seg_mix(mcfg, tcfg, record)
     torch.manual_seed(tcfg.seed)
     np.random.seed(tcfg.seed)
     shards = ShardSet.of(shards)
@@ -562,10 +577,12 @@ def set_up(
     tcfg, data = open_data(shards, mcfg, tcfg)
     norm = fit_normalisation(data.shards) if record is None else normalisation_of_run(record)
     state, init = _build(mcfg, norm, tcfg, (device, d), data.shards, log, record is None)
-    s = Setup(folder, mcfg, tcfg, norm, device, d, data, state, {}, [], 0)
+    s = Setup(folder, mcfg, tcfg, norm, device, d, data, state, {}, [], 0, mix)
     if record is None:
         s.config = _run_config(s, init)
         s.config["params"] = count_params(ckpt.unwrap(state.model)).total
+        if mix is not None:
+            s.config["seg_mix"] = mix.record(tcfg)
     else:
         s.start = state.load(folder.path)
         s.history = ckpt.read_json(folder.metrics).get("epochs", [])[: s.start]
@@ -574,6 +591,26 @@ def set_up(
     s.config["data"]["validation_windows"] = int(len(data.val_idx))
     s.config["distributed"] = {"world_size": d.world, "device": str(device)}
     return s
+
+
+def _open_seg_mix(
+    mcfg: ModelConfig, tcfg: TrainConfig, record: RunRecord | None
+) -> tuple[TrainConfig, SegMix | None]:
+    """The segmentation set `--seg-mix` names, opened (None when off), with the training
+    settings naming its file by absolute path; a resumed run refuses a set whose bytes differ
+    from those it was trained with."""
+    if not tcfg.seg_mix:
+        return tcfg, None
+    from atn_model import seg_mix  # the simulator's set reader: only when mixing
+
+    path = seg_mix.check(mcfg, tcfg)
+    assert path is not None
+    mix = seg_mix.open_mix(path)
+    if record is not None:
+        had = (record.raw.get("seg_mix") or {}).get("sha256")
+        if had and had != mix.sha256:
+            raise BadInputError(path, "differs from the set this run was trained with (sha256)")
+    return replace(tcfg, seg_mix=str(path.resolve())), mix
 
 
 def _run_config(s: Setup, init: dict[str, Any]) -> dict[str, Any]:
@@ -651,19 +688,34 @@ def _train_batches(
     """One pass over the epoch's batches: loss sums (loss, steer, seg, flow), batches, and the
     global step after them."""
     gen = torch.Generator().manual_seed(s.tcfg.seed * 1_000_003 + epoch)
-    sums = np.zeros(4)
+    sums = np.zeros(len(LOSS_KEYS))
     n_batches = 0
     describe = f"epoch {epoch + 1}/{s.tcfg.epochs}"
     batches = tracked(loader, progress, describe, len(loader)) if s.d.main else loader
-    for batch in batches:
-        parts = train_step(s.model, s.state.opt, batch, s.mcfg, s.tcfg, gen, s.device)
-        vals = [float(parts[k].detach()) for k in ("loss", "steer", "seg", "flow")]
+    mixed = _mix_loader(s, len(loader), epoch)
+    keys = LOSS_KEYS if mixed is not None else LOSS_KEYS[:-1]
+    extras = mixed if mixed is not None else itertools.repeat({})
+    for batch, extra in zip(batches, extras, strict=False):
+        parts = train_step(s.model, s.state.opt, {**batch, **extra}, s.mcfg, s.tcfg, gen, s.device)
+        vals = [float(parts[k].detach()) for k in LOSS_KEYS]
         sums += vals
         n_batches += 1
         if s.d.main and n_batches % 10 == 0:
-            tlog.step(step, dict(zip(("loss", "steer", "seg", "flow"), vals, strict=True)))
+            tlog.step(step, {k: v for k, v in zip(LOSS_KEYS, vals, strict=True) if k in keys})
         step += 1
     return sums, n_batches, step
+
+
+LOSS_KEYS = ("loss", "steer", "seg", "flow", "seg_mix")
+
+
+def _mix_loader(s: Setup, steps: int, epoch: int) -> DataLoader | None:
+    """The epoch's mixed segmentation batches, one a step (None: training mixes none in)."""
+    if s.mix is None or s.tcfg.seg_mix_weight == 0:
+        return None
+    from atn_model import seg_mix
+
+    return seg_mix.epoch_loader(s.mix, steps, epoch, s.tcfg, s.d)
 
 
 def run_epoch(
@@ -677,7 +729,7 @@ def run_epoch(
         raise EmptyRecordingError(s.data.shards.root, "no training windows left after the hold-out")
     sums, n_batches, step = _train_batches(s, loader, epoch, progress, tlog, step)
     sums = np.asarray(all_sum(sums.tolist() + [n_batches], s.d, s.device))
-    n = max(sums[4], 1.0)
+    n = max(sums[len(LOSS_KEYS)], 1.0)
     record: dict[str, Any] = {
         "epoch": epoch,
         "lr": s.state.opt.param_groups[0]["lr"],
@@ -688,6 +740,8 @@ def run_epoch(
         "samples": n_windows * s.d.world,
         "batches": n_batches,
     }
+    if s.mix is not None and s.tcfg.seg_mix_weight > 0:
+        record["train_seg_mix_loss"] = sums[4] / n
     if len(s.data.val_idx):
         vals_idx = s.data.val_idx[s.d.rank :: s.d.world].tolist()
         record.update(_validate(s.model, s.data.val, vals_idx, s.mcfg, s.tcfg, s.device, s.d))

@@ -139,6 +139,22 @@ def ablate_cmd(
             "--freeze-segnet).",
         ),
     ] = AblateConfig.freeze_segnet,
+    seg_mix: Annotated[
+        Path | None,
+        typer.Option(
+            "--seg-mix",
+            metavar="SET",
+            help="ATN rows with segmentation mix this segmentation set's frames (or a pretrain "
+            "run's) into every step (as train --seg-mix). Not with --freeze-segnet.",
+        ),
+    ] = AblateConfig.seg_mix,
+    seg_mix_weight: Annotated[
+        float,
+        typer.Option("--seg-mix-weight", help="As train --seg-mix-weight."),
+    ] = TrainConfig.seg_mix_weight,
+    seg_mix_batch: Annotated[
+        int, typer.Option("--seg-mix-batch", help="As train --seg-mix-batch.")
+    ] = TrainConfig.seg_mix_batch,
     workers: LoaderWorkersOption = TrainConfig.workers,
     seed: TrainSeedOption = TrainConfig.seed,
     seeds: Annotated[
@@ -160,6 +176,7 @@ def ablate_cmd(
     Example: atn-data ablate --sim sim-shards --comma comma-shards --epochs 3 --out ablation
     Example: atn-data ablate --preset benchmark --sim bench/shards-sim --out bench/table
     Example: atn-data pretrain --out pre && atn-data ablate --sim shards --init-from pre
+    Example: atn-data ablate --sim shards --init-from pre --seg-mix pre --out abl-mix
     """
     from atn_model import cpu_memory, seed_table
     from atn_model.ablate import ablate_seeds, column_of, markdown
@@ -191,6 +208,8 @@ def ablate_cmd(
             workers=workers,
             seed=seed,
             side_cameras_deg=side_cameras,
+            seg_mix_weight=seg_mix_weight,
+            seg_mix_batch=seg_mix_batch,
         )
         acfg = AblateConfig(
             sim=sim,
@@ -207,6 +226,7 @@ def ablate_cmd(
             flow_stabilise=not flow_raw,
             init_from=str(init_from) if init_from else None,
             freeze_segnet=freeze_segnet,
+            seg_mix=str(seg_mix) if seg_mix else None,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from atn_data.errors import OutputError
+from atn_data.errors import BadInputError, OutputError
 from atn_data.run_folder import RunFolder
 from atn_data.safe_write import prepare_output_folder
 from atn_model.config import DEFAULT_SIDE_CAMERAS_DEG, ModelConfig, TrainConfig
@@ -113,6 +113,27 @@ def train_cmd(
             "fine-tuning on one track's labels does not erase the classes that track lacks.",
         ),
     ] = TrainConfig.freeze_segnet,
+    seg_mix: Annotated[
+        Path | None,
+        typer.Option(
+            "--seg-mix",
+            metavar="SET",
+            help="Mix a segmentation set's frames into every step (segmentation-set.zip, or "
+            "an atn-data pretrain run holding one), so SegNet keeps the classes the shards "
+            "lack while it fine-tunes. Not with --freeze-segnet.",
+        ),
+    ] = None,
+    seg_mix_weight: Annotated[
+        float,
+        typer.Option(
+            "--seg-mix-weight",
+            help="Weight of the mixed frames' cross-entropy in the loss (beside --seg-weight "
+            "on the shards' labels); 0 draws none.",
+        ),
+    ] = TrainConfig.seg_mix_weight,
+    seg_mix_batch: Annotated[
+        int, typer.Option("--seg-mix-batch", help="Mixed segmentation frames per step.")
+    ] = TrainConfig.seg_mix_batch,
     side_cameras: Annotated[
         float | None,
         typer.Option(
@@ -145,6 +166,7 @@ def train_cmd(
     Under torchrun it trains with DistributedDataParallel (gloo on CPU, nccl on GPU).
 
     Example: atn-data train shards --model atn --backbone resnet --no-flow --epochs 10 --out run
+    Example: atn-data train shards --init-from pre --seg-mix pre --out run
     """
     from atn_model import cpu_memory
     from atn_model.train import train  # torch: only when training
@@ -177,6 +199,9 @@ def train_cmd(
             pretrained=str(pretrained) if pretrained else None,
             init_from=str(init_from) if init_from else None,
             freeze_segnet=freeze_segnet,
+            seg_mix=str(seg_mix) if seg_mix else None,
+            seg_mix_weight=seg_mix_weight,
+            seg_mix_batch=seg_mix_batch,
             side_cameras_deg=side_cameras,
             side_offset_m=side_offset_m,
         )
@@ -190,6 +215,10 @@ def train_cmd(
             result = train(shards, out, mcfg, tcfg, resume=resume, progress=shown, log=_log)
     except OutputError:
         _drop_unstarted(out, created)
+        raise
+    except BadInputError:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before training wrote anything: no folder left behind
         raise
     if result.main and result.history:
         console.print(f"wrote {result.run}/model.safetensors ({result.params:,} parameters)")
