@@ -51,16 +51,17 @@ class Settings:
     seg_mix_weight: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "prev_steering": self.prev_steering,
             "training": self.training,
             "closed_loop_km": self.closed_loop_km,
             "pretrained": self.pretrained,
             "init_from": self.init_from,
             "freeze_segnet": self.freeze_segnet,
-            "seg_mix": self.seg_mix,
-            "seg_mix_weight": self.seg_mix_weight,
         }
+        if self.seg_mix:  # a table without reads back as tables before the option were written
+            out.update(seg_mix=self.seg_mix, seg_mix_weight=self.seg_mix_weight)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Settings:

@@ -685,8 +685,8 @@ def _open_log(s: Setup, log: Callable[[str], None]) -> TrainLog:
 def _train_batches(
     s: Setup, loader: DataLoader, epoch: int, progress: Progress, tlog: TrainLog, step: int
 ) -> tuple[np.ndarray, int, int]:
-    """One pass over the epoch's batches: loss sums (loss, steer, seg, flow), batches, and the
-    global step after them."""
+    """One pass over the epoch's batches (each with its mixed segmentation frames, when
+    `--seg-mix`): loss sums (`LOSS_KEYS`), batches, and the global step after them."""
     gen = torch.Generator().manual_seed(s.tcfg.seed * 1_000_003 + epoch)
     sums = np.zeros(len(LOSS_KEYS))
     n_batches = 0
