@@ -815,8 +815,9 @@ def _epoch_line(r: dict[str, Any]) -> str:
         if "val_loss" in r
         else ""
     )
+    mix = f", mixed seg {r['train_seg_mix_loss']:.4f}" if "train_seg_mix_loss" in r else ""
     return (
         f"epoch {r['epoch'] + 1}: train loss {r['train_loss']:.4f} "
-        f"(steer {r['train_steer_loss']:.4f}, seg {r['train_seg_loss']:.4f}){val}  "
+        f"(steer {r['train_steer_loss']:.4f}, seg {r['train_seg_loss']:.4f}{mix}){val}  "
         f"lr {r['lr']:.2e}  {r['seconds']:.0f}s"
     )
