@@ -34,7 +34,7 @@ def test_plan_has_six_drivers_twice_on_desert_test_and_validation_drives_and_com
         assert len(tests) == 3 and len({c.style for c in tests}) == 3  # several drivers
         assert {c.seed for c in tests} == {seed(0)} and {c.track for c in tests} == {track}
         assert len(vals) == 2 and {c.seed for c in vals} == {seed(0) + VAL_ROAD_OFFSET}
-    assert len(plan.comma) == 4
+    assert len(plan.comma) == 6 and sum(not c.night and c.jam is None for c in plan.comma) == 4
     assert sum(c.night for c in plan.comma) == 1 and sum(c.jam is not None for c in plan.comma) == 1
     for c in plan.comma:
         assert len(c.name) == 20 and c.name[10:12] == "--"
@@ -157,7 +157,7 @@ def test_sample_writes_the_documented_layout(sample_dir):
         assert any((clip / "IMG").iterdir()) and any((clip / "LABELS").iterdir())
     cams = sorted(p.name for p in (sample_dir / "comma" / "camera").iterdir())
     logs = sorted(p.name for p in (sample_dir / "comma" / "log").iterdir())
-    assert cams == logs and len(cams) == 4
+    assert cams == logs and len(cams) == 6
     with h5py.File(sample_dir / "comma" / "camera" / cams[0], "r") as f:
         assert f["X"].shape[1:] == (3, 160, 320)
     plan = json.loads((sample_dir / "sample.json").read_text())
@@ -177,7 +177,7 @@ def test_sample_imports_through_the_importers(sample_dir, tmp_path, run_cli):
     res = run_cli("--quiet", "import", *clips, str(sample_dir / "comma"), "--out", rec)
     assert res.code == 0, res.err
     files = sorted(rec.glob("*.mcap"))
-    assert len(files) == 26
+    assert len(files) == 28
     with RecordingReader(rec / "suburb-test-1.mcap") as r:
         assert r.message_count(LABELS) == r.message_count(CAMERA_FRONT) > 0
         kin = next(m.value for m in r.messages([KINEMATICS]))
