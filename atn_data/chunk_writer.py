@@ -260,17 +260,11 @@ class ChunkWriter:
                 hi = t
             pos += n + 31
             if pos > chunk_size:
-                fast.close_chunk(count, lo, hi)
-                fast.write_chunk(b"".join(parts))
-                parts.clear()
                 pos = 0
-                count, lo, hi = fast.open_chunk()
+                count, lo, hi = self._cut_chunk(count, lo, hi)
                 for other in state.values():
                     other[2] = None
-        fast.close_chunk(count, lo, hi)
-        self._open_size = pos
-        # views of the caller's memory still held: copied now, as the caller may reuse it
-        parts[:] = [bytes(p) if type(p) is memoryview else p for p in parts]
+        self._hold_open(pos, count, lo, hi)
         written = {}
         for topic, s in state.items():
             written[topic] = k = s[1] - sequence[topic]
@@ -338,14 +332,9 @@ class ChunkWriter:
             pos += int(ends[stop - 1]) - base
             base, first = int(ends[stop - 1]), stop
             if pos > chunk_size:
-                fast.close_chunk(count, lo, hi)
-                fast.write_chunk(b"".join(parts))
-                parts.clear()
                 pos = 0
-                count, lo, hi = fast.open_chunk()
-        fast.close_chunk(count, lo, hi)
-        self._open_size = pos
-        parts[:] = [bytes(p) if type(p) is memoryview else p for p in parts]
+                count, lo, hi = self._cut_chunk(count, lo, hi)
+        self._hold_open(pos, count, lo, hi)
         written = {}
         for k, idx in enumerate(members):
             if len(idx):
@@ -353,6 +342,22 @@ class ChunkWriter:
                 sequence[topics[k]] += len(idx)
                 fast.stats.channel_message_counts[ids[k]] += len(idx)
         return written
+
+    def _cut_chunk(self, count: int, lo: int, hi: int) -> tuple[int, int, int]:
+        """End the open chunk with the records held for it and open the next: its count and
+        time bounds to fill."""
+        fast = self._fast
+        fast.close_chunk(count, lo, hi)
+        fast.write_chunk(b"".join(self._open))
+        self._open.clear()
+        return fast.open_chunk()
+
+    def _hold_open(self, pos: int, count: int, lo: int, hi: int) -> None:
+        """Leave the open chunk's records held here, `pos` bytes of them, for the next write."""
+        self._fast.close_chunk(count, lo, hi)
+        self._open_size = pos
+        # views of the caller's memory still held: copied now, as the caller may reuse it
+        self._open[:] = [bytes(p) if type(p) is memoryview else p for p in self._open]
 
     @classmethod
     def _index_batch(
