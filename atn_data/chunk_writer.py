@@ -189,6 +189,7 @@ class ChunkWriter:
         self._fast = access
         self._open: list[bytes | memoryview] = []  # the open chunk's records, held here
         self._open_size = 0
+        self._owned = 0  # the first held parts that are bytes (no caller's memory): copied
 
     @classmethod
     def of(cls, writer: Writer) -> ChunkWriter | None:
@@ -349,15 +350,21 @@ class ChunkWriter:
         fast = self._fast
         fast.close_chunk(count, lo, hi)
         fast.write_chunk(b"".join(self._open))
-        self._open.clear()
+        self._clear()
         return fast.open_chunk()
 
     def _hold_open(self, pos: int, count: int, lo: int, hi: int) -> None:
         """Leave the open chunk's records held here, `pos` bytes of them, for the next write."""
         self._fast.close_chunk(count, lo, hi)
         self._open_size = pos
-        # views of the caller's memory still held: copied now, as the caller may reuse it
-        self._open[:] = [bytes(p) if type(p) is memoryview else p for p in self._open]
+        # views of the caller's memory still held: copied now, as the caller may reuse it;
+        # parts held since an earlier batch were copied then (not walked again: a chunk holds
+        # thousands of small parts and a pass-through import holds it for hundreds of batches)
+        held = self._open
+        for i in range(self._owned, len(held)):
+            if type(held[i]) is memoryview:
+                held[i] = bytes(held[i])
+        self._owned = len(held)
 
     @classmethod
     def _index_batch(
@@ -377,15 +384,18 @@ class ChunkWriter:
         anything else writes into it."""
         if self._open:
             self._fast.builder.record_writer.write(b"".join(self._open))
-            self._open.clear()
-            self._open_size = 0
+            self._clear()
 
     def close(self) -> None:
         """Write the open chunk, if its records are held here; then `Writer.finish` may go on."""
         if self._open:
             self._fast.write_chunk(b"".join(self._open))
-            self._open.clear()
-            self._open_size = 0
+            self._clear()
+
+    def _clear(self) -> None:
+        self._open.clear()
+        self._open_size = 0
+        self._owned = 0
 
     @staticmethod
     def _index_adders(indices: dict[int, MessageIndex], channel: int) -> tuple:

@@ -65,6 +65,9 @@ HASH_KEYS = (HASH_ALGORITHM, "sha256")
 # JPEG does not compress further: chunks stay uncompressed so every message sits at a fixed byte
 # offset (see atn_data.offsets) and a frame is fetched with one read.
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
+# Messages `write_raw` holds before handing them to `ChunkWriter.write_many` in one batch: a
+# few frames' worth, so a pass-through import pays write_many's cost per message, not mcap's.
+PENDING_MESSAGES = 256
 
 
 def portable_name(text: str) -> str:
@@ -292,6 +295,7 @@ class RecordingWriter:
         self._sequence: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._chunks: ChunkWriter | None = None  # write_many's batched path, where it works
+        self._pending: list[tuple[str, int, Payload]] = []  # write_raw's, for the next batch
 
     def __enter__(self) -> RecordingWriter:
         ensure_folder(self.path.parent)
@@ -324,6 +328,7 @@ class RecordingWriter:
         try:
             assert self._writer is not None
             if self._chunks is not None:
+                self._flush()
                 self._chunks.close()
             self._writer.finish()
             self._file.sync()
@@ -364,14 +369,22 @@ class RecordingWriter:
                 schema_id, encoding = self._schema_id(JSON_TOPICS[topic]), "json"
             self._channels[topic] = self._writer.register_channel(topic, encoding, schema_id)
             self._sequence[topic] = 0
-            self.counts[topic] = 0
+            self.counts.setdefault(topic, 0)  # write_raw counts a held message before this
         return self._channels[topic]
 
     def write_raw(self, topic: str, log_time_ns: int, payload: bytes) -> None:
-        """Write an already-serialised message: the path shards use to pass bytes through."""
+        """Write an already-serialised message: the path shards use to pass bytes through.
+        Where a ChunkWriter works the message is held and written with the next batch (the
+        same bytes as one `add_message` each; an unknown topic is refused here, not then)."""
         assert self._writer is not None
         if self._chunks is not None:
-            self._chunks.spill()
+            if topic not in self._channels and topic not in IMAGE_TOPICS:
+                JSON_TOPICS[topic]  # noqa: B018 - KeyError for a topic the layout has not
+            self._pending.append((topic, int(log_time_ns), payload))
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if len(self._pending) >= PENDING_MESSAGES:
+                self._flush()
+            return
         channel = self._channel_id(topic)
         t = int(log_time_ns)
         self._writer.add_message(
@@ -392,6 +405,7 @@ class RecordingWriter:
                 data = b"".join(payload) if type(payload) is tuple else payload
                 self.write_raw(topic, t, data)
             return
+        self._flush()
         written = self._chunks.write_many(
             messages, self._channels, self._sequence, self._channel_id
         )
@@ -413,6 +427,7 @@ class RecordingWriter:
         assert self._writer is not None
         if self._chunks is None:
             return False
+        self._flush()
         used = np.bincount(np.asarray(topic_of, dtype=np.intp), minlength=len(topics))
         if any(n and t not in self._channels for t, n in zip(topics, used.tolist(), strict=True)):
             return False
@@ -423,8 +438,18 @@ class RecordingWriter:
             self.counts[topic] += n
         return True
 
+    def _flush(self) -> None:
+        """Write the messages `write_raw` holds (counted already), before anything else is
+        written: the file's order is the calls' order."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        assert self._chunks is not None
+        self._chunks.write_many(pending, self._channels, self._sequence, self._channel_id)
+
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         assert self._writer is not None
+        self._flush()
         self._writer.add_metadata(name, data)
 
     def add_provenance(self, provenance: Provenance) -> None:

@@ -236,3 +236,40 @@ def test_an_unchecked_mcap_falls_back_to_its_own_writer(tmp_path, monkeypatch, v
     assert frames == [(t, bytes(p[1])) for topic, t, p in msgs if topic == CAMERA_FRONT]
     assert steering == [json.loads(p)["angle_deg"] for topic, _t, p in msgs if topic == STEERING]
     assert (tmp_path / "stock.mcap").read_bytes() == (tmp_path / "fast.mcap").read_bytes()
+
+
+def _write_mixed(path, msgs) -> dict[str, int]:
+    """`write_raw` and the typed writes (held for a batch), `write_many` and metadata between
+    them, as importers mix them; the writer's counts."""
+    joined = [(topic, t, b"".join(p) if type(p) is tuple else p) for topic, t, p in msgs]
+    with RecordingWriter(path, chunk_size=5000) as w:
+        for m in joined[:500]:
+            w.write_raw(*m)
+        w.add_metadata("note", {"k": "v"})
+        w.write_many(msgs[500:700])
+        for m in joined[700:]:
+            w.write_raw(*m)
+        w.steering(T0 + 10**10, 1.5, "road_wheel")
+        w.kinematics(T0 + 10**10, speed_mps=3.0)
+        w.controls(T0 + 10**10, throttle=0.5, brake=None)
+        return dict(w.counts)
+
+
+def test_write_raw_held_for_a_batch_writes_one_add_message_each(tmp_path, monkeypatch):
+    """Messages `write_raw` holds for `ChunkWriter.write_many` come out as the bytes mcap's own
+    add_message writes one call at a time, in the calls' order, counted as they were given."""
+    msgs = _recording(900, seed=7)
+    fast = _write_mixed(tmp_path / "fast.mcap", msgs)
+    monkeypatch.setattr(chunk_writer, "MCAP_VERSION", "")
+    stock = _write_mixed(tmp_path / "stock.mcap", msgs)
+    assert fast == stock
+    assert fast[STEERING] == sum(1 for m in msgs if m[0] == STEERING) + 1
+    assert (tmp_path / "stock.mcap").read_bytes() == (tmp_path / "fast.mcap").read_bytes()
+
+
+def test_write_raw_refuses_an_unknown_topic_when_called(tmp_path):
+    """A held message's topic is checked when it is given, not when its batch is written."""
+    with pytest.raises(KeyError), RecordingWriter(tmp_path / "x.mcap") as w:
+        w.write_raw(STEERING, T0, b'{"angle_deg":1}')
+        w.write_raw("/no/such/topic", T0, b"{}")
+    assert not (tmp_path / "x.mcap").exists()
