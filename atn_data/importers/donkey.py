@@ -246,12 +246,20 @@ class _Images:
             raise
         except OSError:  # a link (ELOOP), or unreadable: the checked way says what it is
             return None
-        with os.fdopen(fd, "rb") as f:
+        try:
             st = os.fstat(fd)
             if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_IMAGE_BYTES:
                 return None
-            os.set_blocking(fd, True)
-            data = f.read(MAX_IMAGE_BYTES + 1)
+            # a regular file (O_NONBLOCK does not apply to it): one read takes it whole; one
+            # that grew since the fstat is read on to the bound, one cut short the watch finds
+            data = os.read(fd, st.st_size + 1)
+            while len(data) > st.st_size and len(data) <= MAX_IMAGE_BYTES:
+                more = os.read(fd, MAX_IMAGE_BYTES + 1 - len(data))
+                if not more:
+                    break
+                data += more
+        finally:
+            os.close(fd)
         return data if len(data) <= MAX_IMAGE_BYTES else None
 
     def __enter__(self) -> _Images:

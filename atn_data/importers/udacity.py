@@ -298,18 +298,17 @@ def folder_entry(folder: Path, known: dict[str, str] | None = None) -> dict[str,
     just read whole (and watched since), so they are not read a second time."""
     if not folder.is_dir():
         return None
-    h = blake3.blake3()
-    files = 0
     known = known or {}
-    for p in sorted(folder.iterdir()):
+    parts: list[bytes] = []
+    # names sorted as strings: the order of sorted paths of one folder, without a Path each
+    for name in sorted(os.listdir(folder)):
         try:
-            digest = known.get(p.name) or hash_file(p, root=folder.parent)
+            digest = known.get(name) or hash_file(folder / name, root=folder.parent)
         except (UnsafePathError, OSError):
             continue  # not a file the import would read: links outside, FIFOs, folders
-        h.update(os.fsencode(p.name) + b"\0")
-        h.update(bytes.fromhex(digest))
-        files += 1
-    return {"name": f"{folder.name}/", "files": files, HASH_ALGORITHM: h.hexdigest()}
+        parts += (os.fsencode(name), b"\0", bytes.fromhex(digest))
+    digest = blake3.blake3(b"".join(parts)).hexdigest()
+    return {"name": f"{folder.name}/", "files": len(parts) // 3, HASH_ALGORITHM: digest}
 
 
 def source_files(job: ImportJob) -> list[dict[str, object]]:
