@@ -22,8 +22,8 @@ from atn_data.progress import NO_PROGRESS, Progress
 from atn_data.run_folder import RunFolder, RunRecord
 from atn_data.shard_set import ShardSet
 from atn_data.source_kinds import is_simulated
+from atn_model import bootstrap, reproducibility
 from atn_model import checkpoint as ckpt
-from atn_model import reproducibility
 from atn_model.config import PRESETS as PRESETS  # re-exported: the rows, AblateConfig and the
 from atn_model.config import ROW_KEYS as ROW_KEYS  # presets live in atn_model.config, which
 from atn_model.config import (
@@ -247,6 +247,8 @@ def _entry(
         "mce_deg": [tr[1], te[1]],
         "recorded_failures_per_10km": [tr[2], te[2]],
         "steering_frame": test_rep.steering_frame,
+        # per test drive, for the seed table's bootstrap intervals
+        "test_drives": bootstrap.drives_of(test_rep.recorded.get("per_clip") or {}),
     }
     if column == "sim":
         loop = test_rep.closed_loop or {}

@@ -3,7 +3,8 @@ deviation) across the seeds' tables, and the benchmark's targets checked on the 
 
 A seed changes everything random in a row: weight initialisation, batch order, augmentation,
 the closed-loop tracks' layout and traffic. The spread is what tells two rows apart: a
-difference smaller than it is noise.
+difference smaller than it is noise; each target also gets a paired bootstrap interval over the
+seeds and test drives (`atn_model.bootstrap`), which says whether its verdict survives both.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import re
 from dataclasses import replace
 from typing import Any
 
+from atn_model import bootstrap
 from atn_model.config import SIM_TRACKS
 from atn_model.table import (
     COLUMNS,
@@ -29,6 +31,17 @@ from atn_model.table import (
 
 # The benchmark's targets, checked on the means over seeds.
 RMSE_RATIO_TARGET = 0.7
+# A row whose table predates the per-drive sums (test_drives) gets no interval, said so.
+PREDATES = "no interval: run predates per-drive metrics"
+FAILS = "closed_loop_failures_per_10km"
+LEVEL_WORDS = f"{bootstrap.LEVEL:.0%} paired bootstrap"
+INTERVAL_NOTE = (
+    f"Intervals: {LEVEL_WORDS}, {bootstrap.RESAMPLES} resamples, each drawing the seeds and "
+    "the test drives (clips) with replacement, the same draw for both rows; an RMSE target's "
+    "statistic is the ratio of the two rows' mean over seeds of the RMSE pooled over the drawn "
+    "drives, a failure target's the difference of the means per 10 km (seeds only: one "
+    "closed-loop run per track and seed)."
+)
 
 
 def mean_sd(values: list[float | None]) -> tuple[float | None, float | None]:
@@ -85,7 +98,7 @@ def combine(tables: list[AblationTable], seeds: list[int]) -> SeedTable:
         paper=first.paper,
         per_seed=[f"seed-{s}/table.json" for s in seeds],
     )
-    table.targets = targets(table)
+    table.targets = targets(table, tables)
     return table
 
 
@@ -95,34 +108,38 @@ def _mean(table: SeedTable, key: str, column: str, name: str, i: int) -> float |
     return None if not cell else cell[name]["mean"][i]
 
 
-def targets(table: SeedTable) -> list[dict[str, Any]]:
+def targets(table: SeedTable, tables: list[AblationTable] | None = None) -> list[dict[str, Any]]:
     """Each target of the benchmark, on the means: what, the figures, met or not (None: the
-    table lacks the rows or columns to say)."""
+    table lacks the rows or columns to say); given the seeds' tables, its paired bootstrap
+    interval too."""
     out = []
     nv = _mean(table, "nvidia", "sim", "rmse_deg", 1)
     atn = _mean(table, "base", "sim", "rmse_deg", 1)
     if nv is not None and atn is not None:
         ratio = atn / nv
-        out.append(
-            {
-                "target": f"ATN sim test RMSE <= {RMSE_RATIO_TARGET:g} x NVIDIA's",
-                "figures": f"{atn:.2f} / {nv:.2f} deg = {ratio:.2f}",
-                "met": ratio <= RMSE_RATIO_TARGET,
-            }
-        )
+        target = {
+            "target": f"ATN sim test RMSE <= {RMSE_RATIO_TARGET:g} x NVIDIA's",
+            "figures": f"{atn:.2f} / {nv:.2f} deg = {ratio:.2f}",
+            "met": ratio <= RMSE_RATIO_TARGET,
+        }
+        if tables is not None:
+            refs = (RMSE_RATIO_TARGET, 1.0)
+            target["interval"] = _ratio_interval(tables, "base", "nvidia", "sim", refs, "ATN")
+        out.append(target)
     for i, track in enumerate(SIM_TRACKS):
         if track == "desert":
             continue
         a = _mean(table, "base", "sim", "closed_loop_failures_per_10km", i)
         n = _mean(table, "nvidia", "sim", "closed_loop_failures_per_10km", i)
         if a is not None and n is not None:
-            out.append(
-                {
-                    "target": f"ATN closed-loop failures on {track} <= NVIDIA's",
-                    "figures": f"{a:.1f} / {n:.1f} per 10 km",
-                    "met": a <= n,
-                }
-            )
+            target = {
+                "target": f"ATN closed-loop failures on {track} <= NVIDIA's",
+                "figures": f"{a:.1f} / {n:.1f} per 10 km",
+                "met": a <= n,
+            }
+            if tables is not None:
+                target["interval"] = _failure_interval(tables, i)
+            out.append(target)
     for column in table.columns:
         floor = _mean(table, CONSTANT_KEY, column, "rmse_deg", 1)
         if floor is None:
@@ -132,14 +149,76 @@ def targets(table: SeedTable) -> list[dict[str, Any]]:
                 continue
             v = _mean(table, row.key, column, "rmse_deg", 1)
             if v is not None:
-                out.append(
-                    {
-                        "target": f"{row.key} beats the constant on {column} test RMSE",
-                        "figures": f"{v:.2f} / {floor:.2f} deg",
-                        "met": v < floor,
-                    }
-                )
+                target = {
+                    "target": f"{row.key} beats the constant on {column} test RMSE",
+                    "figures": f"{v:.2f} / {floor:.2f} deg",
+                    "met": v < floor,
+                }
+                if tables is not None:
+                    target["interval"] = _ratio_interval(
+                        tables, row.key, CONSTANT_KEY, column, (1.0,), row.key
+                    )
+                out.append(target)
     return out
+
+
+def _cells(tables: list[AblationTable], key: str, column: str) -> list[dict[str, Any] | None]:
+    """One row's cell of a column in each seed's table (None: not run there)."""
+    rows = [next((r for r in t.rows if r.key == key), None) for t in tables]
+    return [r.get(column) if r else None for r in rows]
+
+
+def _seed_values(
+    tables: list[AblationTable], key: str, column: str, name: str, i: int
+) -> list[float | None]:
+    """One figure of a row in each seed's table (None where absent)."""
+    figures = [(c or {}).get(name) for c in _cells(tables, key, column)]
+    return [f[i] if f else None for f in figures]
+
+
+def _ratio_interval(
+    tables: list[AblationTable],
+    key: str,
+    against: str,
+    column: str,
+    references: tuple[float, ...],
+    name: str,
+) -> dict[str, Any]:
+    """The paired bootstrap interval of a row's test RMSE over another's, in table.json's form:
+    the interval and its line, or why there is none."""
+    a, b = _cells(tables, key, column), _cells(tables, against, column)
+    if not all(c and "test_drives" in c for c in (*a, *b)):
+        return {"reason": PREDATES}
+    try:
+        iv = bootstrap.rmse_ratio(
+            [bootstrap.Drives.from_dict(c["test_drives"]) for c in a],
+            [bootstrap.Drives.from_dict(c["test_drives"]) for c in b],
+        )
+    except bootstrap.NoInterval as exc:
+        return {"reason": str(exc)}
+    against_name = "NVIDIA" if against == "nvidia" else against
+    return {
+        "statistic": f"{key} / {against} {column} test RMSE",
+        **iv.to_dict(),
+        "text": f"{LEVEL_WORDS} of {name} / {against_name} [{iv.low:.2f}, {iv.high:.2f}] "
+        f"{iv.over()}: {bootstrap.verdict(iv, references)}",
+    }
+
+
+def _failure_interval(tables: list[AblationTable], track: int) -> dict[str, Any]:
+    """The paired bootstrap interval of the ATN's closed-loop failures per 10 km minus
+    NVIDIA's on one track, over the seeds."""
+    a, b = (_seed_values(tables, key, "sim", FAILS, track) for key in ("base", "nvidia"))
+    try:
+        iv = bootstrap.difference(a, b)
+    except bootstrap.NoInterval as exc:
+        return {"reason": str(exc)}
+    return {
+        "statistic": f"base - nvidia failures per 10 km on {SIM_TRACKS[track]}",
+        **iv.to_dict(),
+        "text": f"{LEVEL_WORDS} of ATN - NVIDIA [{iv.low:.1f}, {iv.high:.1f}] per 10 km "
+        f"{iv.over()}: {bootstrap.verdict(iv, (0.0,))}",
+    }
 
 
 def _pm(cell: dict[str, Any], name: str, digits: int) -> str:
@@ -197,5 +276,9 @@ def markdown(table: SeedTable) -> str:
         notes += ["", "Targets (on the means):"]
         for t in table.targets:
             mark = "met" if t["met"] else "NOT met"
-            notes.append(f"- {t['target']}: {t['figures']}: {mark}")
+            iv = t.get("interval")
+            extra = f"; {iv.get('text') or iv['reason']}" if iv else ""
+            notes.append(f"- {t['target']}: {t['figures']}: {mark}{extra}")
+        if any(t.get("interval") for t in table.targets):
+            notes.append(INTERVAL_NOTE)
     return "\n".join(lines + notes) + "\n"
