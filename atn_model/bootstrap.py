@@ -79,11 +79,12 @@ class Interval:
 
     def over(self) -> str:
         """What was resampled, in words."""
-        if self.drives is None:
+        drives = f"{self.drives} drive{'s' * (self.drives != 1)}" if self.drives else ""
+        if not drives:
             return f"over {self.seeds} seeds"
         if self.seeds == 1:
-            return f"over {self.drives} drives of one seed (drives only)"
-        return f"over {self.seeds} seeds x {self.drives} drives"
+            return f"over {drives} of one seed (drives only)"
+        return f"over {self.seeds} seeds x {drives}"
 
 
 class NoInterval(ValueError):

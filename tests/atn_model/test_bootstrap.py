@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from atn_data.progress import NO_PROGRESS
+from atn_data.shard_set import ShardSet
 from atn_model import bootstrap, seed_table
 from atn_model.bootstrap import Drives
 from atn_model.table import AblationTable
@@ -211,3 +213,48 @@ def test_tables_without_per_drive_sums_say_so():
     )  # the ATN against NVIDIA, both rows against the constant
     failures = [t for t in table.targets if "closed-loop" in t["target"]]
     assert all("low" in t["interval"] for t in failures)  # failures need no per-drive sums
+
+
+def test_ablates_tables_carry_each_test_drive_into_the_seed_table(train_data, tmp_path):
+    """Through the real path: the constant's reports as `ablate` makes them, their test drives
+    in the row, and two seeds' tables combined with an interval from those drives."""
+    from atn_model.ablate import _entry, run_column
+    from atn_model.config import AblateConfig, EvalConfig
+    from atn_model.evaluate import ConstantReport, recorded_report, recorded_stretches
+    from atn_model.table import Row, Settings
+
+    shards = ShardSet.of(train_data["sim"])
+    acfg = AblateConfig(sim=shards.root, out=tmp_path / "abl", rows=(), closed_loop_km=0.02)
+    constant = run_column("sim", shards, acfg, NO_PROGRESS, lambda s: None)["constant"]
+    drives = constant["test_drives"]
+    stretches = recorded_stretches(shards, "test", constant["steering_deg"]).stretches
+    clips = sorted({s.clip for s in stretches})
+    assert drives["clips"] == clips and clips
+    for clip, n, sse in zip(clips, drives["frames"], drives["squared_error_deg2"], strict=True):
+        mine = [s for s in stretches if s.clip == clip]
+        assert n == sum(s.pred.size for s in mine)
+        assert sse == pytest.approx(sum(float(((s.pred - s.human) ** 2).sum()) for s in mine))
+    pooled = np.sqrt(sum(drives["squared_error_deg2"]) / sum(drives["frames"]))
+    assert pooled == pytest.approx(constant["rmse_deg"][1])
+
+    def row(key: str, value: float) -> Row:
+        """A row that steers `value` everywhere, scored as evaluate scores any model."""
+        recorded = recorded_report(recorded_stretches(shards, "test", value), EvalConfig())
+        rep = ConstantReport(key, value, str(shards.root), "test", "road_wheel", recorded)
+        return Row(key, key, {"sim": _entry(rep, rep, "sim")})
+
+    mean = constant["steering_deg"]
+    tables = [
+        AblationTable(
+            {"sim": str(shards.root)},
+            [Row("constant", "Constant", {"sim": constant}), row("nvidia", mean + 1.0)],
+            Settings(training=f"1 epochs, seed {s}"),
+            {},
+        )
+        for s in (0, 1)
+    ]
+    table = seed_table.combine(tables, [0, 1])
+    (target,) = [t for t in table.targets if t["target"].startswith("nvidia beats")]
+    assert target["interval"]["drives"] == len(clips) and target["interval"]["seeds"] == 2
+    assert target["interval"]["low"] <= target["interval"]["high"]
+    assert "95% paired bootstrap of nvidia / constant" in seed_table.markdown(table)

@@ -110,6 +110,9 @@ def test_cli_ablate_over_two_seeds(train_data, tmp_path, run_cli):
     per_seed = table["rows"][1]["sim"]["rmse_deg"]["seeds"]
     assert len(per_seed) == 2 and per_seed[0] != per_seed[1]  # two trainings, not one twice
     assert "±" in (out / "table.md").read_text() and "Targets" in res.out
+    beats = next(t for t in table["targets"] if t["target"].startswith("nvidia beats"))
+    assert beats["interval"]["seeds"] == 2 and beats["interval"]["drives"] >= 1
+    assert "95% paired bootstrap of nvidia / constant" in (out / "table.md").read_text()
     assert "seed" not in table["settings"]["training"]  # one line for all: the seeds are above
     assert run_cli("ablate", "--sim", train_data["sim"], "--seeds", "1,1").code == 2
     assert run_cli("ablate", "--sim", train_data["sim"], "--preset", "huge").code == 2
