@@ -92,15 +92,17 @@ class NoInterval(ValueError):
 
 
 def _stack(per_seed: Sequence[Drives], clips: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Seeds by drives, matched by clip (each row's own frames: a longer window scores fewer)."""
     for d in per_seed:
         if d.clips != clips:
             raise NoInterval("no interval: the rows or seeds were scored on different test drives")
-    return np.stack([d.squared_error_deg2 for d in per_seed]), np.stack(
-        [d.frames for d in per_seed]
-    )
+    sse = np.stack([d.squared_error_deg2 for d in per_seed])
+    return sse, np.stack([d.frames for d in per_seed])
 
 
-def _mean_rmse(sse: np.ndarray, n: np.ndarray, seeds: np.ndarray, weights: np.ndarray):
+def _mean_rmse(
+    sse: np.ndarray, n: np.ndarray, seeds: np.ndarray, weights: np.ndarray
+) -> np.ndarray:
     """Per resample: the RMSE pooled over its drives (weights: each drive's draws) in each of
     its seeds, averaged over those seeds as the table's mean is."""
     pooled = np.sqrt((weights[:, None, :] * sse).sum(-1) / (weights[:, None, :] * n).sum(-1))
