@@ -24,12 +24,12 @@ from atn_data.errors import (
 )
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
+    BackgroundDecodeCheck,
     BackgroundHash,
     ImportJob,
     ImportOptions,
     ImportResult,
     encode_bgr,
-    jpeg_decodes,
     make_provenance,
 )
 from atn_data.importers.ros2_bag import (
@@ -179,8 +179,8 @@ class _Latest:
 class _Run:
     """One import's state: the writer, the roles by topic, and what was kept or skipped."""
 
-    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result) -> None:
-        self.bag, self.roles, self.writer = bag, roles, writer
+    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result, check) -> None:
+        self.bag, self.roles, self.writer, self.check = bag, roles, writer, check
         self.options, self.result = options, result
         self.camera_of = {topic: slot for slot, topic in roles.cameras.items()}
         self.signals_of: dict[str, list[tuple[str, Signal]]] = {}
@@ -294,8 +294,8 @@ class _Run:
         if conn.msgtype == COMPRESSED_IMAGE:
             data = np.asarray(msg.data, dtype=np.uint8).tobytes()
             if data.startswith(b"\xff\xd8"):  # JPEG: passed through untouched
-                if topic == CAMERA_FRONT and not jpeg_decodes(data):
-                    self.result.undecodable += 1
+                if topic == CAMERA_FRONT:
+                    self.check.submit(data)
                 self.writer.image(topic, t, data, "jpeg")
                 return True
             if not data.startswith(b"\x89PNG"):
@@ -336,8 +336,8 @@ def import_ros2(
         hashes = BackgroundHash(bag.files, entries=lambda: source_entries(bag_path, bag.files))
         total = sum(bag.counts.values())
         read = 0
-        with RecordingWriter(out_path) as writer:
-            run = _Run(bag, roles, writer, options, result)
+        with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
+            run = _Run(bag, roles, writer, options, result, check)
             for conn, log_ns, raw in bag.messages(run.topics()):
                 run.message(conn, log_ns, raw)
                 read += 1
@@ -352,6 +352,7 @@ def import_ros2(
                     f"{printable(front)}{'; skipped ' + why if why else ''})",
                 )
             run.check_times(front)
+            result.undecodable += check.undecodable()
             prov = _provenance(job, options, hashes.result(), bag, run)
             writer.add_provenance(prov)
             result.messages = sum(writer.counts.values())

@@ -33,6 +33,7 @@ from atn_data.errors import (
 from atn_data.importers.common import (
     MAX_TABLE_BYTES,
     MAX_TIME_NS,
+    BackgroundDecodeCheck,
     ImportJob,
     ImportOptions,
     ImportResult,
@@ -41,7 +42,6 @@ from atn_data.importers.common import (
     check_source,
     folder_files,
     hash_file,
-    jpeg_decodes,
     make_provenance,
     open_source,
     read_source,
@@ -378,10 +378,11 @@ def _import(job, csv_path, out_path, options, progress, sources, watch) -> Impor
         raise EmptyRecordingError(csv_path, f"no usable rows ({_describe(result)})")
     truth = _sidecar(csv_path.parent, result)
     times: list[int] = []
-    with RecordingWriter(out_path) as writer:
+    with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
         for row in _progress(rows, progress):
-            if _write_row(writer, row, truth, result):
+            if _write_row(writer, row, truth, result, check):
                 times.append(row.time_ns)
+        result.undecodable += check.undecodable()
         if not times:
             raise EmptyRecordingError(
                 csv_path, f"no row has its centre image ({_describe(result)})"
@@ -425,14 +426,17 @@ def _describe(result: ImportResult) -> str:
 
 
 def _write_row(
-    writer: RecordingWriter, row: Row, truth: dict[str, Truth], result: ImportResult
+    writer: RecordingWriter,
+    row: Row,
+    truth: dict[str, Truth],
+    result: ImportResult,
+    check: BackgroundDecodeCheck,
 ) -> bool:
     """Write one row's messages; False when its centre image is missing (row skipped)."""
     front = _read_image(row.images[0], result, "center")
     if front is None:
         return False
-    if not jpeg_decodes(front):
-        result.undecodable += 1
+    check.submit(front)
     t = row.time_ns
     writer.image(CAMERA_FRONT, t, front, "jpeg")
     for i, topic in CAMERAS[1:]:

@@ -34,6 +34,7 @@ from atn_data.errors import (
     UnsafePathError,
 )
 from atn_data.importers.common import (
+    BackgroundDecodeCheck,
     BackgroundHash,
     ImportJob,
     ImportOptions,
@@ -41,7 +42,6 @@ from atn_data.importers.common import (
     SourceWatch,
     check_source,
     encode_bgr,
-    jpeg_decodes,
     make_provenance,
     source_file_entry,
 )
@@ -307,7 +307,7 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
         counts: Counter = Counter()
         front_times: list[int] = []
         imu = _Imu()
-        with RecordingWriter(out_path) as writer:
+        with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
             for conn, bag_ns, raw in reader.messages(wanted):
                 if progress:
                     progress(1)
@@ -317,8 +317,8 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
                     t = _stamp_ns(msg, bag_ns)
                     if conn.topic in by_topic:
                         topic = cameras[by_topic[conn.topic]]
-                        if _write_image(writer, topic, t, msg, options, result) and topic == (
-                            CAMERA_FRONT
+                        if _write_image(writer, topic, t, msg, options, result, check) and (
+                            topic == CAMERA_FRONT
                         ):
                             front_times.append(t)
                     elif conn.topic == IMU:
@@ -333,6 +333,7 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
                     raise BadFieldError(bag, why) from exc
             if not front_times:
                 raise EmptyRecordingError(bag, "no front camera frame could be read")
+            result.undecodable += check.undecodable()
             prov = _provenance(job, options, hashes.result(), front_times, types, counts, swapped)
             writer.add_provenance(prov)
             result.messages = sum(writer.counts.values())
@@ -387,7 +388,7 @@ def _yaw_dps(msg: object) -> float | None:
     return None if z is None else -math.degrees(z)
 
 
-def _write_image(writer, topic, t, msg, options, result) -> bool:
+def _write_image(writer, topic, t, msg, options, result, check: BackgroundDecodeCheck) -> bool:
     if hasattr(msg, "format"):  # sensor_msgs/CompressedImage: passed through untouched
         data = np.asarray(msg.data, dtype=np.uint8).tobytes()
         if data.startswith(b"\x89PNG"):
@@ -397,8 +398,8 @@ def _write_image(writer, topic, t, msg, options, result) -> bool:
         else:
             result.skipped[f"{topic} images that are neither JPEG nor PNG"] += 1
             return False
-        if topic == CAMERA_FRONT and not jpeg_decodes(data):
-            result.undecodable += 1
+        if topic == CAMERA_FRONT:
+            check.submit(data)
         writer.image(topic, t, data, fmt)
         return True
     bgr = raw_to_bgr(msg)

@@ -610,3 +610,22 @@ def test_a_damaged_sqlite_bag_is_one_bad_input_error_naming_it(bags, tmp_path, h
     with pytest.raises(BadInputError) as info:
         _import(bag, tmp_path / "out")
     assert str(bag) in str(info.value) and "\n" not in str(info.value).strip()
+
+
+def test_front_jpegs_that_do_not_decode_pass_through_counted(tmp_path, monkeypatch):
+    """A cut-short front JPEG is imported byte for byte and counted as not decoding."""
+    from tests.fixtures import ros2_bags
+
+    encode, calls = ros2_bags.jpeg, []
+
+    def cut_some(rgb):
+        calls.append(1)
+        data = encode(rgb)
+        return data[:40] if len(calls) in (2, 5, 9) else data
+
+    monkeypatch.setattr(ros2_bags, "jpeg", cut_some)
+    written = ros2_bags.write_ros2_bag(tmp_path / "drive", "autoware", "mcap", seconds=1.0)
+    res = _import(written.path, tmp_path / "out")
+    assert res.undecodable == 3 and res.frames == len(written.front)
+    front = [m.value.data for m in _messages(res.output, CAMERA_FRONT)]
+    assert front == [data for _t, data in sorted(written.front)]

@@ -330,3 +330,25 @@ def test_a_declared_length_past_the_end_allocates_nothing_of_it(bag, tmp_path):
     finally:
         tracemalloc.stop()
     assert peak < 64 * 1024 * 1024
+
+
+def test_front_frames_that_do_not_decode_are_kept_and_counted(tmp_path, monkeypatch):
+    """A cut-short front JPEG passes through byte for byte, counted in the warning; a side
+    camera's is not checked (curate reads the front only)."""
+    from tests.fixtures import ros_bags
+
+    encode, calls = ros_bags._jpeg, []
+
+    def cut_some(rgb):
+        calls.append(1)
+        data = encode(rgb)
+        # the first 30 calls are the centre camera's frames; 35 and 40 the left camera's
+        return data[:40] if len(calls) in (4, 9, 17, 35, 40) else data
+
+    monkeypatch.setattr(ros_bags, "_jpeg", cut_some)
+    written = ros_bags.write_udacity_bag(tmp_path / "HMB_1.bag", seconds=1.5)
+    res = _import(tmp_path / "HMB_1.bag", tmp_path / "out")
+    assert res.frames == 30 and res.undecodable == 3
+    assert any("3 of 30 frames do not decode" in w for w in res.warnings())
+    front = [m.value.data for m in _messages(res.output, CAMERA_FRONT)]
+    assert front == [p for _t, p in written["/center_camera/image_color/compressed"]]
