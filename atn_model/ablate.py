@@ -40,15 +40,18 @@ from atn_model.config import AblatePreset as AblatePreset  # the CLI reads witho
 from atn_model.evaluate import ConstantReport, EvalReport, evaluate, evaluate_constant
 from atn_model.table import (
     COLUMN_NAMES,
+    COLUMNS,
     CONSTANT_KEY,
     CONSTANT_NAME,
     PAPER,
+    VAL,
     AblationTable,
     SeedTable,
     Settings,
     closed_loop_note,
     header,
     init_note,
+    val_lines,
 )
 from atn_model.table import Row as TableRow
 from atn_model.train import side_cameras, train
@@ -179,14 +182,24 @@ def _train_row(
 
 
 def _eval_row(
-    run: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig, progress: Progress
+    run: Path,
+    shards: ShardSet,
+    split: str,
+    closed: bool,
+    acfg: AblateConfig,
+    progress: Progress,
+    name: str | None = None,
+    seed: int | None = None,
 ) -> EvalReport:
-    path = run / f"ablate-eval-{split}.json"
+    """A run's report on a split, reused while weights, data and settings hold; `name` and
+    `seed` for the validation shards (their own file, their own closed-loop roads)."""
+    path = run / f"ablate-eval-{name or split}.json"
+    seed = acfg.train.seed if seed is None else seed
     key = {
         "split": split,
         "closed_loop": closed,
         "closed_loop_km": acfg.closed_loop_km,
-        "seed": acfg.train.seed,
+        "seed": seed,
         "shards": str(shards.root),
         "weights": RunRecord.read(run).weights,
     }
@@ -199,7 +212,7 @@ def _eval_row(
         closed_loop_km=acfg.closed_loop_km,
         log_predictions=split == "test",
         workers=acfg.eval_workers,
-        seed=acfg.train.seed,
+        seed=seed,
         segmentation_frames=EvalConfig().segmentation_frames if split == "test" else 0,
     )
     return evaluate(run, shards, ecfg, out=path, progress=progress, extra={"ablate_key": key})
@@ -218,19 +231,30 @@ def _cell(report: EvalReport | ConstantReport) -> tuple[float | None, float | No
 
 
 def _eval_constant(
-    folder: Path, shards: ShardSet, split: str, closed: bool, acfg: AblateConfig
+    folder: Path,
+    shards: ShardSet,
+    split: str,
+    closed: bool,
+    acfg: AblateConfig,
+    name: str | None = None,
+    seed: int | None = None,
+    mean_of: ShardSet | None = None,
 ) -> ConstantReport:
-    """The constant predictor's report on a split, reused while data and settings hold."""
-    path = folder / f"ablate-eval-{split}.json"
-    hz = shards.frame_rate_hz("train") or 10.0
+    """The constant predictor's report on a split, reused while data and settings hold; on
+    validation shards (`name`, `seed`) it steers the mean of `mean_of`'s train split."""
+    path = folder / f"ablate-eval-{name or split}.json"
+    seed = acfg.train.seed if seed is None else seed
+    hz = (mean_of or shards).frame_rate_hz("train") or 10.0
     key = {"split": split, "closed_loop": closed, "closed_loop_km": acfg.closed_loop_km}
-    key.update({"seed": acfg.train.seed, "shards": str(shards.root), "control_hz": hz})
+    key.update({"seed": seed, "shards": str(shards.root), "control_hz": hz})
+    if mean_of is not None:
+        key["mean_of"] = str(mean_of.root)
     previous = _load_json(path)
     if previous is not None and previous.get("ablate_key") == key:
         return ConstantReport.from_dict(previous)
     ecfg = EvalConfig(split=split, closed_loop=closed, closed_loop_km=acfg.closed_loop_km)
-    ecfg.seed = acfg.train.seed
-    report = evaluate_constant(shards, ecfg, hz)
+    ecfg.seed = seed
+    report = evaluate_constant(shards, ecfg, hz, mean_of=mean_of)
     report.extra["ablate_key"] = key
     folder.mkdir(parents=True, exist_ok=True)
     ckpt.write_json(path, report.to_dict())
@@ -256,6 +280,49 @@ def _entry(
             (loop.get(t) or {}).get("failures_per_10km") for t in SIM_TRACKS
         ]
     return entry
+
+
+def _val_entry(rep: EvalReport | ConstantReport) -> dict[str, Any]:
+    """A row's validation cells: its figures on the validation shards' test split."""
+    rmse, mce, _ = _cell(rep)
+    loop = rep.closed_loop or {}
+    return {
+        "rmse_deg": [rmse],
+        "mce_deg": [mce],
+        "closed_loop_failures_per_10km": [
+            (loop.get(t) or {}).get("failures_per_10km") for t in SIM_TRACKS
+        ],
+        "test_drives": bootstrap.drives_of(rep.recorded.get("per_clip") or {}),
+    }
+
+
+def val_seed(seed: int) -> int:
+    """The closed-loop seed of validation: the roads `sample` drives its validation drives on
+    (its seed + `VAL_ROAD_OFFSET`), never a test seed's."""
+    from atn_sim.sample import VAL_ROAD_OFFSET
+
+    return seed + VAL_ROAD_OFFSET
+
+
+def run_val(acfg: AblateConfig, progress: Progress, log: Callable) -> dict[str, dict[str, Any]]:
+    """The simulator rows, trained by `run_column`, scored on the validation shards (all of
+    them test) and closed loop on validation roads; the constant steers the sim train mean."""
+    assert acfg.val is not None and acfg.sim is not None
+    val, sim = ShardSet.of(acfg.val), ShardSet.of(acfg.sim)
+    seed = val_seed(acfg.train.seed)
+    folder = acfg.out / "runs" / "sim" / CONSTANT_KEY
+    results = {
+        CONSTANT_KEY: _val_entry(
+            _eval_constant(folder, val, "test", True, acfg, VAL, seed, mean_of=sim)
+        )
+    }
+    for row in ROWS:
+        if row.key in acfg.rows:
+            run = acfg.out / "runs" / "sim" / row.key
+            log(f"{row.name}: validation on {val.root}")
+            rep = _eval_row(run, val, "test", True, acfg, progress, VAL, seed)
+            results[row.key] = _val_entry(rep)
+    return results
 
 
 def run_column(
@@ -337,10 +404,15 @@ def markdown(table: AblationTable) -> str:
         f"Training: {table.settings.training}.",
         *_model_notes(table),
         *table.order,
+        *val_lines(table.rows, table.columns, _val_text),
     ]
     m = reproducibility.machine()
     notes.append(f"Made on {m['processor']} with torch {m['torch']}: {reproducibility.NOTE}.")
     return "\n".join(lines + notes) + "\n"
+
+
+def _val_text(cell: dict[str, Any], name: str, digits: int) -> str:
+    return " / ".join(_fmt(v, digits) for v in cell[name])
 
 
 def _model_notes(table: AblationTable) -> list[str]:
@@ -430,6 +502,8 @@ def ablate(
     """Run the selected rows on the given datasets; write table.md and table.json to `out`."""
     if acfg.sim is None and acfg.comma is None:
         raise BadInputError(acfg.out, "give simulator shards (--sim) and/or Comma shards (--comma)")
+    if acfg.val is not None and acfg.sim is None:
+        raise BadInputError(acfg.val, "--val scores the simulator rows: give --sim too")
     if acfg.seg_mix:  # refused before any row trains, as train refuses it
         from atn_model import seg_mix
 
@@ -440,17 +514,21 @@ def ablate(
         columns["sim"] = run_column("sim", acfg.sim, acfg, progress, log)
     if acfg.comma is not None:
         columns["comma"] = run_column("comma", acfg.comma, acfg, progress, log)
+    if acfg.val is not None:
+        columns[VAL] = run_val(acfg, progress, log)
     rows = [
         TableRow(r.key, r.name, {c: columns[c].get(r.key) for c in columns})
         for r in (Row(CONSTANT_KEY, CONSTANT_NAME, ModelConfig()), *ROWS)
         if r.key in (CONSTANT_KEY, *acfg.rows)
     ]
     table = AblationTable(
-        columns={k: str(v) for k, v in (("sim", acfg.sim), ("comma", acfg.comma)) if v},
+        columns={
+            k: str(v) for k, v in (("sim", acfg.sim), ("comma", acfg.comma), (VAL, acfg.val)) if v
+        },
         rows=rows,
         settings=_settings(acfg),
         paper={k: PAPER[k] for k in acfg.rows},
-        order=[o for c in columns if (o := _order(rows, c))],
+        order=[o for c in columns if c in COLUMNS and (o := _order(rows, c))],
     )
     acfg.out.mkdir(parents=True, exist_ok=True)
     ckpt.write_json(acfg.out / "table.json", table.to_dict())

@@ -302,6 +302,9 @@ class AblateConfig:
     # ATN rows with SegNet mix this segmentation set's frames into training (`TrainConfig`'s
     # seg_mix; its weight and batch are `train`'s).
     seg_mix: str | None = None
+    # Validation shards (the sample's `*-val-*` drives): the simulator rows are also scored on
+    # them, closed loop on validation roads; the table's Validation section.
+    val: Path | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.rows) - set(ROW_KEYS)
@@ -322,9 +325,9 @@ class AblatePreset:
     seeds: tuple[int, ...]
 
 
-# `sample --preset benchmark`'s data: NVIDIA and the full ATN over three seeds, 5 km of closed
-# loop per track and seed (one failure is 2 per 10 km, 0.67 in the mean over the seeds).
-PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2))}
+# `sample --preset benchmark`'s data: NVIDIA and the full ATN over five seeds, 5 km of closed
+# loop per track and seed (one failure is 2 per 10 km, 0.4 in the mean over the seeds).
+PRESETS = {"benchmark": AblatePreset(("nvidia", "base"), 4, 2000, 5.0, (0, 1, 2, 3, 4))}
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

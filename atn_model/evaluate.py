@@ -511,15 +511,21 @@ def recorded_stretches(shards: ShardSet, split: str, value_deg: float) -> Predic
 
 
 def evaluate_constant(
-    shards: Path | ShardSet, ecfg: EvalConfig, control_hz: float, out: Path | None = None
+    shards: Path | ShardSet,
+    ecfg: EvalConfig,
+    control_hz: float,
+    out: Path | None = None,
+    mean_of: Path | ShardSet | None = None,
 ) -> ConstantReport:
     """The constant predictor (the train split's mean steering) scored like a model: recorded
     metrics on a split and, for road-wheel data, the closed loop. The row every model must
-    beat: a model that collapsed to a constant scores about this."""
+    beat: a model that collapsed to a constant scores about this. `mean_of`: the shards whose
+    train split gives the mean (validation shards hold no train split of their own)."""
     data = ShardSet.of(shards)
-    mean = train_mean_steering_deg(data)
+    source = data if mean_of is None else ShardSet.of(mean_of)
+    mean = train_mean_steering_deg(source)
     if mean is None:
-        raise EmptyRecordingError(data.root, "no train split to take the mean steering from")
+        raise EmptyRecordingError(source.root, "no train split to take the mean steering from")
     frame = data.steering_frame()
     report = ConstantReport(
         model="constant",

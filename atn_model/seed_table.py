@@ -21,12 +21,14 @@ from atn_model.table import (
     CONSTANT_KEY,
     FIELDS,
     PAPER,
+    VAL,
     AblationTable,
     Row,
     SeedTable,
     closed_loop_note,
     header,
     init_note,
+    val_lines,
 )
 
 # The benchmark's targets, checked on the means over seeds.
@@ -140,7 +142,7 @@ def targets(table: SeedTable, tables: list[AblationTable] | None = None) -> list
             if tables is not None:
                 target["interval"] = _failure_interval(tables, i)
             out.append(target)
-    for column in table.columns:
+    for column in (c for c in table.columns if c != VAL):  # validation is not a target
         floor = _mean(table, CONSTANT_KEY, column, "rmse_deg", 1)
         if floor is None:
             continue
@@ -281,4 +283,5 @@ def markdown(table: SeedTable) -> str:
             notes.append(f"- {t['target']}: {t['figures']}: {mark}{extra}")
         if any(t.get("interval") for t in table.targets):
             notes.append(INTERVAL_NOTE)
+    notes += val_lines(table.rows, table.columns, _pm)
     return "\n".join(lines + notes) + "\n"

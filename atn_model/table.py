@@ -17,10 +17,15 @@ CONSTANT_KEY, CONSTANT_NAME = "constant", "Constant (train mean)"
 COLUMNS = ("sim", "comma")
 COLUMN_NAMES = {"sim": "Simulator", "comma": "Real-vehicle"}
 HEADER_LABELS = {"sim": "Sim", "comma": "Comma"}  # the header's, short as the paper's
+# Validation: the simulator rows scored on drives of other roads of the test kinds (`ablate
+# --val`), each figure a list of one (its test split) or one per closed-loop track. Not a
+# column of Table 1: what the benchmark's settings are chosen on, so that the test stays unseen.
+VAL = "val"
 # The cells of a column that hold numbers (lists: train/test, or one per closed-loop track).
 FIELDS = {
     "sim": ("rmse_deg", "mce_deg", "closed_loop_failures_per_10km"),
     "comma": ("rmse_deg", "mce_deg", "recorded_failures_per_10km"),
+    VAL: ("rmse_deg", "mce_deg", "closed_loop_failures_per_10km"),
 }
 
 # The paper's Table 1, for the comparison printed under ours: (rmse train, test), (mce train,
@@ -85,7 +90,7 @@ class Row:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Row:
-        cells = {c: data[c] for c in COLUMNS if c in data}
+        cells = {c: data[c] for c in (*COLUMNS, VAL) if c in data}
         return cls(data["key"], data["name"], cells)
 
 
@@ -182,3 +187,24 @@ def init_note(settings: Settings) -> list[str]:
             f"(--seg-mix, cross-entropy weight {settings.seg_mix_weight:g})."
         )
     return notes
+
+
+def val_lines(rows: list[Row], columns: dict[str, str], cell_text) -> list[str]:
+    """The Validation section: each row's validation RMSE and closed-loop failures, written by
+    `cell_text(cell, name, digits)` (one seed's figures or the mean±sd); [] without --val."""
+    if VAL not in columns:
+        return []
+    lines = [
+        "",
+        f"Validation ({columns[VAL]}: other roads of the test kinds; what settings are "
+        "chosen on, never the test drives):",
+        "",
+        "| row | val RMSE | val MCE | val fail/10km desert / suburb / mountain |",
+        "|---|---|---|---|",
+    ]
+    for row in rows:
+        cell = row.get(VAL)
+        if cell:
+            figures = (cell_text(cell, n, d) for n, d in zip(FIELDS[VAL], (2, 2, 1), strict=True))
+            lines.append(f"| {row.name} | " + " | ".join(figures) + " |")
+    return [*lines, ""]

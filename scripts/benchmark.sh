@@ -3,8 +3,8 @@
 #   sample --preset benchmark -> import -> curate (simulator and Comma sets apart) ->
 #   pretrain (SegNet and backbone on rendered scenery, as the paper pretrains SegNet) ->
 #   ablate --preset benchmark --init-from the pretrain run (constant, NVIDIA from scratch and
-#   the full ATN, seeds 0, 1 and 2, 5 km of closed loop per track and seed) -> table.md with
-#   mean±sd and the targets.
+#   the full ATN, seeds 0-4, 5 km of closed loop per track and seed, each also on the
+#   validation roads) -> table.md with mean±sd, the targets and their bootstrap intervals.
 # Outputs go to ./bench (or $1). Re-running skips what is already done (ablate reuses finished
 # rows); delete the folder to start over. Extra arguments after the folder go to ablate.
 set -euo pipefail
@@ -39,9 +39,9 @@ step "4/5 pretrain SegNet and the ATN's backbone on rendered scenery (never a te
 [ -f "$OUT/pretrain/model.safetensors" ] ||
   $A pretrain --out "$OUT/pretrain" --eval-shards "$OUT/shards-sim"
 
-step "5/5 ablate --preset benchmark: constant, NVIDIA and the ATN over seeds 0, 1, 2"
+step "5/5 ablate --preset benchmark: constant, NVIDIA and the ATN over seeds 0-4, also on the validation roads"
 $A ablate --preset benchmark --sim "$OUT/shards-sim" --comma "$OUT/shards-comma" \
-  --init-from "$OUT/pretrain" --out "$OUT/table" "$@"
+  --init-from "$OUT/pretrain" --val "$OUT/shards-val" --out "$OUT/table" "$@"
 
 printf '\n\033[1m== done\033[0m\n'
 echo "table: $OUT/table/table.md (each seed's in $OUT/table/seed-N/)"

@@ -67,6 +67,15 @@ def ablate_cmd(
     ] = None,
     sim: Annotated[Path | None, typer.Option("--sim", help="Simulator (Udacity) shards.")] = None,
     comma: Annotated[Path | None, typer.Option("--comma", help="Comma.ai shards.")] = None,
+    val: Annotated[
+        Path | None,
+        typer.Option(
+            "--val",
+            help="Validation shards (simulator drives on other roads of the test kinds, all "
+            "in test: the sample's *-val-*): each simulator row is also scored on them, closed "
+            "loop on validation roads (seed + 500), in the table's Validation section.",
+        ),
+    ] = AblateConfig.val,
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Folder for runs and the table.")
     ] = AblateConfig.out,
@@ -177,6 +186,7 @@ def ablate_cmd(
     Example: atn-data ablate --preset benchmark --sim bench/shards-sim --out bench/table
     Example: atn-data pretrain --out pre && atn-data ablate --sim shards --init-from pre
     Example: atn-data ablate --sim shards --init-from pre --seg-mix pre --out abl-mix
+    Example: atn-data ablate --preset benchmark --sim bench/shards-sim --val bench/shards-val
     """
     from atn_model import cpu_memory, seed_table
     from atn_model.ablate import ablate_seeds, column_of, markdown
@@ -227,6 +237,7 @@ def ablate_cmd(
             init_from=str(init_from) if init_from else None,
             freeze_segnet=freeze_segnet,
             seg_mix=str(seg_mix) if seg_mix else None,
+            val=val,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

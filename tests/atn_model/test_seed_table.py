@@ -8,6 +8,7 @@ import pytest
 
 from atn_model import seed_table
 from atn_model.table import AblationTable
+from tests.fixtures.training import val_shards
 
 
 def _row(key, rmse_test, fails, comma_rmse=None):
@@ -98,10 +99,12 @@ def test_one_table_per_seed_is_needed():
 
 def test_cli_ablate_over_two_seeds(train_data, tmp_path, run_cli):
     out = tmp_path / "bench"
+    val = val_shards(tmp_path / "val")
     args = ["-q", "ablate", "--sim", train_data["sim"], "--rows", "nvidia", "--epochs", "1"]
     args += ["--batch-size", "8", "--samples-per-epoch", "16", "--closed-loop-km", "0.02"]
-    res = run_cli(*args, "--seeds", "3,4", "--out", out)
+    res = run_cli(*args, "--seeds", "3,4", "--out", out, "--val", val)
     assert res.code == 0, res.err
+    _check_validation(out, val, res.out)
     table = json.loads((out / "table.json").read_text())
     assert table["seeds"] == [3, 4] and [r["key"] for r in table["rows"]] == ["constant", "nvidia"]
     for s in (3, 4):
@@ -116,3 +119,34 @@ def test_cli_ablate_over_two_seeds(train_data, tmp_path, run_cli):
     assert "seed" not in table["settings"]["training"]  # one line for all: the seeds are above
     assert run_cli("ablate", "--sim", train_data["sim"], "--seeds", "1,1").code == 2
     assert run_cli("ablate", "--sim", train_data["sim"], "--preset", "huge").code == 2
+
+
+def _check_validation(out, val, printed: str) -> None:
+    """Each seed's rows scored on the validation shards, closed loop on roads of seed + 500
+    (never a test seed's), the constant steering the sim train mean; their mean in the table
+    and its Validation section, and no target made of them."""
+    table = json.loads((out / "table.json").read_text())
+    assert table["columns"]["val"] == str(val)
+    for s in (3, 4):
+        one = json.loads((out / f"seed-{s}" / "table.json").read_text())
+        for row in one["rows"]:
+            cell = row["val"]
+            assert len(cell["rmse_deg"]) == 1 and cell["rmse_deg"][0] > 0
+            assert set(cell["test_drives"]["clips"]) == {"suburb-val-1", "mountain-val-1"}
+        for key in ("constant", "nvidia"):
+            rep = json.loads((out / f"seed-{s}/runs/sim/{key}/ablate-eval-val.json").read_text())
+            assert rep["ablate_key"]["seed"] == s + 500
+            assert rep["ablate_key"]["shards"] == str(val)
+        test_rep = json.loads((out / f"seed-{s}/runs/sim/nvidia/ablate-eval-test.json").read_text())
+        assert test_rep["ablate_key"]["seed"] == s  # the test's own file and seed, kept apart
+        const = next(r for r in one["rows"] if r["key"] == "constant")
+        assert const["val"]["rmse_deg"][0] > 0
+    nv = next(r for r in table["rows"] if r["key"] == "nvidia")
+    assert len(nv["val"]["rmse_deg"]["seeds"]) == 2
+    assert "Validation (" in printed and "| NVIDIA |" in printed.split("Validation (")[1]
+    assert not any("val" in t["target"] for t in table["targets"])
+
+
+def test_ablate_refuses_validation_without_simulator_shards(train_data, tmp_path, run_cli):
+    res = run_cli("ablate", "--comma", train_data["comma"], "--val", train_data["sim"])
+    assert res.code == 2 and "--val scores the simulator rows" in res.err
