@@ -310,17 +310,19 @@ def run_val(acfg: AblateConfig, progress: Progress, log: Callable) -> dict[str, 
     assert acfg.val is not None and acfg.sim is not None
     val, sim = ShardSet.of(acfg.val), ShardSet.of(acfg.sim)
     seed = val_seed(acfg.train.seed)
+    km = acfg.closed_loop_km if acfg.val_closed_loop_km is None else acfg.val_closed_loop_km
+    vcfg, closed = replace(acfg, closed_loop_km=km), km > 0
     folder = acfg.out / "runs" / "sim" / CONSTANT_KEY
     results = {
         CONSTANT_KEY: _val_entry(
-            _eval_constant(folder, val, "test", True, acfg, VAL, seed, mean_of=sim)
+            _eval_constant(folder, val, "test", closed, vcfg, VAL, seed, mean_of=sim)
         )
     }
     for row in ROWS:
         if row.key in acfg.rows:
             run = acfg.out / "runs" / "sim" / row.key
             log(f"{row.name}: validation on {val.root}")
-            rep = _eval_row(run, val, "test", True, acfg, progress, VAL, seed)
+            rep = _eval_row(run, val, "test", closed, vcfg, progress, VAL, seed)
             results[row.key] = _val_entry(rep)
     return results
 

@@ -305,6 +305,8 @@ class AblateConfig:
     # Validation shards (the sample's `*-val-*` drives): the simulator rows are also scored on
     # them, closed loop on validation roads; the table's Validation section.
     val: Path | None = None
+    # Closed loop on the validation roads, km per track: None, as closed_loop_km; 0, none.
+    val_closed_loop_km: float | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.rows) - set(ROW_KEYS)
@@ -312,6 +314,8 @@ class AblateConfig:
             raise ValueError(f"unknown rows {sorted(unknown)}; choose from {', '.join(ROW_KEYS)}")
         if self.freeze_segnet and not self.init_from:
             raise ValueError("--freeze-segnet needs --init-from (a SegNet to keep)")
+        if self.val_closed_loop_km is not None and self.val_closed_loop_km < 0:
+            raise ValueError("--val-closed-loop-km must be 0 (offline only) or more")
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ step "4/5 pretrain SegNet and the ATN's backbone on rendered scenery (never a te
 
 step "5/5 ablate --preset benchmark: constant, NVIDIA and the ATN over seeds 0-4, also on the validation roads"
 $A ablate --preset benchmark --sim "$OUT/shards-sim" --comma "$OUT/shards-comma" \
-  --init-from "$OUT/pretrain" --val "$OUT/shards-val" --out "$OUT/table" "$@"
+  --init-from "$OUT/pretrain" --val "$OUT/shards-val" --val-closed-loop-km 1 --out "$OUT/table" "$@"
 
 printf '\n\033[1m== done\033[0m\n'
 echo "table: $OUT/table/table.md (each seed's in $OUT/table/seed-N/)"

@@ -76,6 +76,14 @@ def ablate_cmd(
             "loop on validation roads (seed + 500), in the table's Validation section.",
         ),
     ] = AblateConfig.val,
+    val_closed_loop_km: Annotated[
+        float | None,
+        typer.Option(
+            "--val-closed-loop-km",
+            help="Closed loop on the validation roads, km per track (0: offline only).  "
+            "[default: --closed-loop-km]",
+        ),
+    ] = AblateConfig.val_closed_loop_km,
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Folder for runs and the table.")
     ] = AblateConfig.out,
@@ -238,6 +246,7 @@ def ablate_cmd(
             freeze_segnet=freeze_segnet,
             seg_mix=str(seg_mix) if seg_mix else None,
             val=val,
+            val_closed_loop_km=val_closed_loop_km,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -150,3 +150,20 @@ def _check_validation(out, val, printed: str) -> None:
 def test_ablate_refuses_validation_without_simulator_shards(train_data, tmp_path, run_cli):
     res = run_cli("ablate", "--comma", train_data["comma"], "--val", train_data["sim"])
     assert res.code == 2 and "--val scores the simulator rows" in res.err
+
+
+def test_validation_offline_only_scores_no_closed_loop(train_data, tmp_path, run_cli):
+    """`--val-closed-loop-km 0`: the validation figures without driving; the test's closed
+    loop as asked."""
+    out, val = tmp_path / "abl", val_shards(tmp_path / "val")
+    args = ["-q", "ablate", "--sim", train_data["sim"], "--rows", "nvidia", "--epochs", "1"]
+    args += ["--batch-size", "8", "--samples-per-epoch", "16", "--closed-loop-km", "0.02"]
+    res = run_cli(*args, "--out", out, "--val", val, "--val-closed-loop-km", "0")
+    assert res.code == 0, res.err
+    table = json.loads((out / "table.json").read_text())
+    for row in table["rows"]:
+        assert row["val"]["closed_loop_failures_per_10km"] == [None, None, None]
+        assert row["val"]["rmse_deg"][0] > 0
+        assert all(v is not None for v in row["sim"]["closed_loop_failures_per_10km"])
+    assert "| NVIDIA | " in res.out.split("Validation (")[1]
+    assert run_cli(*args, "--out", out, "--val", val, "--val-closed-loop-km", "-1").code == 2
