@@ -378,8 +378,9 @@ class RecordingWriter:
         same bytes as one `add_message` each; an unknown topic is refused here, not then)."""
         assert self._writer is not None
         if self._chunks is not None:
-            if topic not in self._channels and topic not in IMAGE_TOPICS:
-                JSON_TOPICS[topic]  # noqa: B018 - KeyError for a topic the layout has not
+            known = topic in self._channels or topic in IMAGE_TOPICS or topic in JSON_TOPICS
+            if not known:
+                raise KeyError(topic)  # a topic the layout has not, as registering it raises
             self._pending.append((topic, int(log_time_ns), payload))
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if len(self._pending) >= PENDING_MESSAGES:
