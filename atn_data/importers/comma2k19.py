@@ -24,7 +24,10 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -44,6 +47,7 @@ from atn_data.importers.common import (
     ImportResult,
     SourceWatch,
     check_source,
+    computed_ahead,
     encode_bgr,
     load_npy,
     make_provenance,
@@ -257,26 +261,17 @@ def _import(job, segment, video, out_path, options, progress, paths, watch) -> I
     values["position"] = _positions(segment, len(times_s))
     hashes = BackgroundHash([], entries=lambda: _entries(segment, paths))
     frames = 0
-    native: tuple[int, int] | None = None
-    with RecordingWriter(out_path) as writer:
-        for i, bgr in enumerate(_decode(video)):
-            if i >= len(times_s):
-                result.skipped[BEYOND] += 1
-                continue
-            if native is None:
-                native = (bgr.shape[1], bgr.shape[0])
-            t_s = times_s[i]
-            if not (math.isfinite(t_s) and 0 <= t_s < MAX_TIME_S):
-                result.skipped["frames with a bad time"] += 1
-                continue
-            t = int(round(t_s * 1e9))
-            if not options.keep_resolution:
-                bgr = cv2.resize(bgr, MODEL_SIZE, interpolation=cv2.INTER_AREA)
-            writer.image(CAMERA_FRONT, t, encode_bgr(bgr, options), options.image_format)
+    shape: list[tuple[int, int]] = []  # the first frame's (width, height) as decoded
+    kept = _timed_frames(_decode(video), times_s, result, shape)
+    encoded = computed_ahead(partial(_encoded, options=options), kept)
+    with RecordingWriter(out_path) as writer, closing(encoded):
+        for i, t, data in encoded:
+            writer.image(CAMERA_FRONT, t, data, options.image_format)
             _write_signals(writer, t, i, values, result)
             frames += 1
             if progress:
                 progress(1)
+        native = shape[0] if shape else None
         skipped = result.skipped
         decoded = frames + skipped["frames with a bad time"] + skipped[BEYOND]
         if decoded < len(times_s):
@@ -293,6 +288,31 @@ def _import(job, segment, video, out_path, options, progress, paths, watch) -> I
     result.frames = frames
     result.skipped = +result.skipped
     return result
+
+
+def _timed_frames(decoded: Iterator[np.ndarray], times_s: np.ndarray, result, shape: list):
+    """(index, time ns, BGR) of each decoded frame with a usable time, the others counted;
+    the first frame's size goes into `shape`."""
+    for i, bgr in enumerate(decoded):
+        if i >= len(times_s):
+            result.skipped[BEYOND] += 1
+            continue
+        if not shape:
+            shape.append((bgr.shape[1], bgr.shape[0]))
+        t_s = times_s[i]
+        if not (math.isfinite(t_s) and 0 <= t_s < MAX_TIME_S):
+            result.skipped["frames with a bad time"] += 1
+            continue
+        yield i, int(round(t_s * 1e9)), bgr
+
+
+def _encoded(frame: tuple[int, int, np.ndarray], options: ImportOptions) -> tuple[int, int, bytes]:
+    """A timed frame resized (unless kept at its resolution) and encoded as the recording
+    keeps it; run a frame ahead in a thread (`computed_ahead`)."""
+    i, t, bgr = frame
+    if not options.keep_resolution:
+        bgr = cv2.resize(bgr, MODEL_SIZE, interpolation=cv2.INTER_AREA)
+    return i, t, encode_bgr(bgr, options)
 
 
 def _write_signals(writer, t: int, i: int, values, result: ImportResult) -> None:

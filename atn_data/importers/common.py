@@ -10,11 +10,13 @@ import os
 import queue
 import stat
 import threading
-from collections import Counter
-from collections.abc import Callable, Iterator
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import blake3
 import cv2
@@ -322,6 +324,26 @@ def check_source(path: Path, what: str, root: Path | None = None) -> None:
         raise BadInputError(path, f"{what} not found") from exc
     except PermissionError as exc:
         raise BadInputError(path, f"{what} cannot be read (permission denied)") from exc
+
+
+_In = TypeVar("_In")
+_Out = TypeVar("_Out")
+
+
+def computed_ahead(
+    fn: Callable[[_In], _Out], items: Iterable[_In], depth: int = 4
+) -> Iterator[_Out]:
+    """`fn(item)` for each item in order, computed in one worker thread up to `depth` items
+    ahead of the caller: for work that releases the GIL (OpenCV's resize and encode) beside
+    the caller's own (decoding the next frame), on the second core. Memory: `depth` results."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending: deque = deque()
+        for item in items:
+            pending.append(pool.submit(fn, item))
+            if len(pending) >= depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def jpeg_decodes(data: bytes) -> bool:
