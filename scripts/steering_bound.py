@@ -22,11 +22,12 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from atn_data.curate.config import CurateConfig
 from atn_sim.record_udacity import SAMPLE_PERIOD_S, UdacityClip, drive
 from atn_sim.sample import plan_sample
 from atn_sim.vehicle import WHEELBASE_M
 
-MIN_SPEED_MPS = 10 * 0.44704  # curate's default --min-speed 10 (mph)
+MIN_SPEED_MPS = CurateConfig().min_speed_mps  # curate's default --min-speed (10 mph)
 PREVIEW_S = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)  # curvature read this far ahead
 TIERS = {"frame": 1, "window (3 frames)": 3, "last second": round(1.0 / SAMPLE_PERIOD_S)}
 RIDGE = 1e-3  # on standardised features: keeps near-collinear lags from blowing up
@@ -124,18 +125,14 @@ def main() -> None:
             loo = f"{rmse([r[tier][1]]):8.2f}" if len(r[tier]) > 1 else f"{'':8}"
             print(f" | {rmse([r[tier][0]]):24.2f} {loo}", end="")
         print()
+    r = {"constant": [data(part["train"], 1)[1] - mean]}
     for tier, lags in TIERS.items():  # the train split's own fit: how much it allows at all
         x, y = data(part["train"], lags)
-        res.setdefault("train", {})[tier] = [predict(fit(x, y), x) - y]
-    res["train"]["constant"] = [data(part["train"], 1)[1] - mean]
-    for name in ("train", "test", "val"):
+        r[tier] = [predict(fit(x, y), x) - y]
+    line = f"{'train (in-sample)':18} {'':9} {len(r['constant'][0]):6d} {rmse(r['constant']):8.2f}"
+    print(line + "".join(f" | {rmse(r[t]):24.2f} {'':8}" for t in TIERS))
+    for name in ("test", "val"):
         names = part[name]
-        if name == "train":
-            r = res["train"]
-            line = f"{'train (in-sample)':18} {'':9} {len(r['constant'][0]):6d}"
-            line += f" {rmse(r['constant']):8.2f}"
-            print(line + "".join(f" | {rmse(r[t]):24.2f} {'':8}" for t in TIERS))
-            continue
         line = f"{name + ' pooled':18} {'':9} {sum(len(res[n]['constant'][0]) for n in names):6d}"
         line += f" {rmse(res[n]['constant'][0] for n in names):8.2f}"
         for tier in TIERS:
