@@ -309,10 +309,26 @@ def _resolved(path: Path) -> Path:
 def read_source(path: Path, root: Path | None = None, limit: int = MAX_IMAGE_BYTES) -> bytes:
     """All bytes of a source file opened through `open_source`, never more than `limit`."""
     fd = open_source(path, root, limit)
-    with os.fdopen(fd, "rb") as f:
-        data = f.read(limit + 1)
+    try:
+        data = read_bounded(fd, limit)
+    finally:
+        os.close(fd)
     if len(data) > limit:
         raise UnsafePathError(path, f"larger than {limit // (1024 * 1024)} MB")
+    return data
+
+
+def read_bounded(fd: int, limit: int, size: int | None = None) -> bytes:
+    """An open regular file's bytes (`size`: its fstat's), read on to `limit + 1` at most
+    where it grew since (more than `limit`: past the bound). Sized by fstat, not by the bound:
+    a buffered `read(limit + 1)` allocates the whole bound (64 MB an image) on every call."""
+    size = os.fstat(fd).st_size if size is None else size
+    data = os.read(fd, size + 1)
+    while size < len(data) <= limit:  # it grew since the fstat: on to the bound
+        more = os.read(fd, limit + 1 - len(data))
+        if not more:
+            break
+        data += more
     return data
 
 

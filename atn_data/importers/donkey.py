@@ -54,6 +54,7 @@ from atn_data.importers.common import (
     json_record,
     make_provenance,
     open_source,
+    read_bounded,
     read_source,
     source_file_entry,
 )
@@ -250,14 +251,8 @@ class _Images:
             st = os.fstat(fd)
             if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_IMAGE_BYTES:
                 return None
-            # a regular file (O_NONBLOCK does not apply to it): one read takes it whole; one
-            # that grew since the fstat is read on to the bound, one cut short the watch finds
-            data = os.read(fd, st.st_size + 1)
-            while len(data) > st.st_size and len(data) <= MAX_IMAGE_BYTES:
-                more = os.read(fd, MAX_IMAGE_BYTES + 1 - len(data))
-                if not more:
-                    break
-                data += more
+            # a regular file (O_NONBLOCK does not apply to it); one cut short the watch finds
+            data = read_bounded(fd, MAX_IMAGE_BYTES, st.st_size)
         finally:
             os.close(fd)
         return data if len(data) <= MAX_IMAGE_BYTES else None
