@@ -27,7 +27,9 @@ import re
 import threading
 import weakref
 from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -48,6 +50,7 @@ from atn_data.importers.common import (
     ImportOptions,
     ImportResult,
     check_source,
+    computed_ahead,
     encode_bgr,
     make_provenance,
     read_source,
@@ -773,10 +776,16 @@ def import_lerobot(
         for name, key in cams.items():
             path, lo, hi = ep.videos[key]
             videos[name] = _Video(path, ds.root, lo, hi, ep.index)
-        with RecordingWriter(out_path) as writer:
-            state = _Written()
-            for batch in _batches(ds, ep, columns):
-                _write_batch(writer, batch, topics, videos, options, state, result, progress)
+        state = _Written()
+        rows = _rows(_batches(ds, ep, columns), topics, videos, state, result, progress)
+        encoded = computed_ahead(partial(_encoded_row, options=options), rows)
+        with RecordingWriter(out_path) as writer, closing(encoded):
+            for t, batch, i, images in encoded:
+                for name, data in images.items():
+                    writer.image(CAMERA_TOPICS[name], t, data, options.image_format)
+                _write_signals(writer, t, batch, i, topics, result)
+                state.frames += 1
+                state.times_ns.append(t)
             if state.frames == 0:
                 raise EmptyRecordingError(ep.data_file, f"episode {ep.index}: no front frame")
             entries = hashes.result()
@@ -810,36 +819,46 @@ def _row_time(batch, i: int, timestamp_s: float, topics: TopicMap) -> int | None
     return int(round(timestamp_s * 1e9))
 
 
-def _write_batch(writer, batch, topics, videos, options, state, result, progress) -> None:
-    for i in range(len(batch["index"])):
-        if progress:
-            progress(1)
-        raw_ts = batch["timestamp"][i]
-        if raw_ts is None or not math.isfinite(raw_ts):
-            result.skipped["rows with no timestamp"] += 1
-            continue
-        ts = _seconds(raw_ts)
-        t = _row_time(batch, i, ts, topics)
-        if t is None or not 0 <= t < 2**63 or t <= state.last_ns:
-            result.skipped["rows whose time is missing or does not increase"] += 1
-            continue
-        frames = {name: v.at(v.start_s + ts) for name, v in videos.items()}
-        if frames["front"] is None:
-            result.skipped["rows without a front camera frame within 0.1 ms"] += 1
-            continue
-        state.last_ns = t
-        for name, bgr in frames.items():
-            if bgr is None:
-                result.skipped[f"rows without a {name} camera frame within 0.1 ms"] += 1
+def _rows(batches, topics, videos, state, result, progress) -> Iterator[tuple]:
+    """(time ns, batch, row, BGR frame by camera) of each row to write, in order; the rows
+    left out counted. Frames are decoded here, in the caller's thread."""
+    for batch in batches:
+        for i in range(len(batch["index"])):
+            if progress:
+                progress(1)
+            raw_ts = batch["timestamp"][i]
+            if raw_ts is None or not math.isfinite(raw_ts):
+                result.skipped["rows with no timestamp"] += 1
                 continue
-            if state.size is None:
-                state.size = (bgr.shape[1], bgr.shape[0])
-            if not options.keep_resolution:
-                bgr = cv2.resize(bgr, MODEL_SIZE, interpolation=cv2.INTER_AREA)
-            writer.image(CAMERA_TOPICS[name], t, encode_bgr(bgr, options), options.image_format)
-        _write_signals(writer, t, batch, i, topics, result)
-        state.frames += 1
-        state.times_ns.append(t)
+            ts = _seconds(raw_ts)
+            t = _row_time(batch, i, ts, topics)
+            if t is None or not 0 <= t < 2**63 or t <= state.last_ns:
+                result.skipped["rows whose time is missing or does not increase"] += 1
+                continue
+            frames = {name: v.at(v.start_s + ts) for name, v in videos.items()}
+            if frames["front"] is None:
+                result.skipped["rows without a front camera frame within 0.1 ms"] += 1
+                continue
+            state.last_ns = t
+            for name, bgr in list(frames.items()):
+                if bgr is None:
+                    result.skipped[f"rows without a {name} camera frame within 0.1 ms"] += 1
+                    del frames[name]
+                elif state.size is None:
+                    state.size = (bgr.shape[1], bgr.shape[0])
+            yield t, batch, i, frames
+
+
+def _encoded_row(row: tuple, options: ImportOptions) -> tuple:
+    """A row's frames resized (unless kept at their resolution) and encoded as the recording
+    keeps them: run a row ahead in a thread (`computed_ahead`), beside the next decode."""
+    t, batch, i, frames = row
+    images = {}
+    for name, bgr in frames.items():
+        if not options.keep_resolution:
+            bgr = cv2.resize(bgr, MODEL_SIZE, interpolation=cv2.INTER_AREA)
+        images[name] = encode_bgr(bgr, options)
+    return t, batch, i, images
 
 
 def _value(batch, role: str, i: int) -> float | None:
