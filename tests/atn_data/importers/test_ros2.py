@@ -514,12 +514,23 @@ def test_a_ros2_bag_imports_curates_and_trains_a_step(tmp_path, run_cli):
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_memory_stays_flat_as_the_bag_grows(tmp_path, storage):
-    """Messages stream: a bag four times as long takes no more memory to import."""
+def test_memory_stays_flat_as_the_bag_grows(tmp_path, storage, monkeypatch):
+    """Messages stream: a bag three times as long takes no more memory to import. What an
+    import holds at once is one chunk of the bag and one of the output (4 MB; 256 KB here,
+    so that both bags span several of each), and a first import loads the modules an import
+    loads once: neither peak holds what the other does not."""
     import tracemalloc
 
+    from atn_data import layout
+
+    class SmallChunks(layout.RecordingWriter):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, chunk_size=256 * 1024, **kwargs)
+
+    monkeypatch.setattr(layout, "RecordingWriter", SmallChunks)
+    _import(write_ros2_bag(tmp_path / "warm", "autoware", storage, 1.0).path, tmp_path / "out")
     peaks, sizes = [], []
-    for seconds in (3.0, 12.0):
+    for seconds in (12.0, 36.0):
         bag = write_ros2_bag(tmp_path / f"b{int(seconds)}", "autoware", storage, seconds).path
         sizes.append(sum(p.stat().st_size for p in bag.iterdir()))
         tracemalloc.start()
@@ -528,8 +539,9 @@ def test_memory_stays_flat_as_the_bag_grows(tmp_path, storage):
             peaks.append(tracemalloc.get_traced_memory()[1])
         finally:
             tracemalloc.stop()
-    assert sizes[1] > 3 * sizes[0]
-    assert peaks[1] < peaks[0] + (sizes[1] - sizes[0]) / 4
+    assert sizes[1] > 2.5 * sizes[0]
+    # keeping the extra frames' front JPEGs would add about a twelfth of the growth
+    assert peaks[1] < peaks[0] + (sizes[1] - sizes[0]) / 20
 
 
 def _drive(store, t, rad):
