@@ -25,7 +25,9 @@ thousand frames, here 1,500 (three cameras); an export, a curated set of thousan
 
 The last lines say PASS or FAIL for each kind: wall frames/s at least 0.9x the floor's, CPU per
 frame at most 1.3x, peak RSS at most 1.1x at twice the length. On a shared machine the ratios
-move with what else runs; `--repeat 3` takes medians of alternating runs.
+move with what else runs and with the machine's own drift: `--repeat N` runs N pairs (import
+and floor one after the other, the first side alternating) and judges the median of the
+pairs' ratios; the absolute columns are each side's medians, the last two the pairs' range.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ SIZES = {
 _PRELUDE = """
 import json, os, resource, sys, time
 from pathlib import Path
+from settle import settle
 def peak_rss_mb():
     for line in open("/proc/self/status"):
         if line.startswith("VmHWM:"):
@@ -85,6 +88,7 @@ _IMPORT = (
 from atn_data.importers import ImportOptions, discover, run_job
 exec(sys.argv[3])  # the floor's libraries, loaded before the clock on both sides
 (job,) = discover(Path(sys.argv[1]))
+settle()  # the libraries' start-up threads idle first (benchmarks/settle.py)
 c0 = cpu_s(); t0 = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
 report(r.frames, t0, c0)
@@ -97,6 +101,7 @@ _EXPORT = (
 from atn_data.export import export
 import atn_data.export.lerobot  # loaded before the clock, as `discover` loads an importer
 exec(sys.argv[3])  # the floor's libraries, loaded before the clock on both sides
+settle()  # the libraries' start-up threads idle first (benchmarks/settle.py)
 c0 = cpu_s(); t0 = time.perf_counter()
 r = export(Path(sys.argv[1]), Path(sys.argv[2]), split="all", overwrite=True)
 report(r.frames, t0, c0)
@@ -207,6 +212,7 @@ _FLOOR = (
 import tempfile
 {imports}
 src = Path(sys.argv[1]); n = 0
+settle()  # the libraries' start-up threads idle first (benchmarks/settle.py)
 c0 = cpu_s(); t0 = time.perf_counter()
 {body}
 report(n, t0, c0)
@@ -215,7 +221,8 @@ report(n, t0, c0)
 
 
 def _run(code: str, *args: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "SVT_LOG": "1"}
+    path = os.pathsep.join((str(ROOT), str(ROOT / "benchmarks")))  # `settle` too
+    env = {**os.environ, "PYTHONPATH": path, "SVT_LOG": "1"}
     proc = subprocess.run(
         [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env
     )
@@ -264,17 +271,28 @@ def make(kind: str, root: Path, frames: int) -> Path:
     return root / "shards"
 
 
-def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict]:
-    """The import's and the floor's runs, alternating, `repeat` times: the median time and
-    CPU of each side, its highest peak RSS."""
+def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, list]:
+    """The import's and the floor's runs, `repeat` pairs, the side that goes first alternating:
+    the median time and CPU of each side, its highest peak RSS, and each pair's (wall, CPU)
+    ratio. A pair's two runs are seconds apart, so the machine's drift from one minute to the
+    next (half the speed on a shared VM) moves both; the ratios are judged pair by pair."""
     code = _EXPORT if kind == "export" else _IMPORT
     target = out / "ds" if kind == "export" else out
     floor = _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind])
     runs: tuple[list[dict], list[dict]] = ([], [])
-    for _ in range(repeat):
-        runs[0].append(_run(code, str(src), str(target), _FLOOR_IMPORTS[kind]))
-        runs[1].append(_run(floor, str(src)))
-    return _median(runs[0]), _median(runs[1])
+    for k in range(repeat):
+        sides = [(0, lambda: _run(code, str(src), str(target), _FLOOR_IMPORTS[kind]))]
+        sides.append((1, lambda: _run(floor, str(src))))
+        for side, run in sides if k % 2 == 0 else sides[::-1]:
+            runs[side].append(run())
+    pairs = [_ratios(a, b) for a, b in zip(*runs, strict=True)]
+    return _median(runs[0]), _median(runs[1]), pairs
+
+
+def _ratios(imp: dict, floor: dict) -> tuple[float, float]:
+    """The import's wall frames/s and CPU per frame, each over the floor's."""
+    wall = (imp["frames"] / imp["seconds"]) / (floor["frames"] / floor["seconds"])
+    return wall, (imp["cpu_s"] / imp["frames"]) / (floor["cpu_s"] / floor["frames"])
 
 
 def _median(runs: list[dict]) -> dict:
@@ -310,6 +328,7 @@ def main() -> None:
     print(
         f"{'kind':10} {'frames':>7} {'import/s':>9} {'floor/s':>8} {'wall':>6} "
         f"{'CPU us/f':>9} {'floor us':>9} {'CPU':>6} {'RSS MB':>7} {'floor MB':>8}"
+        "   pairs: wall, CPU"
     )
     verdicts = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -318,7 +337,7 @@ def main() -> None:
             for frames in (sizes[kind] // 2, sizes[kind]):
                 base = Path(tmp) / f"{kind}-{frames}"
                 src = make(kind, base / "src", frames)
-                imp, floor = _measure(kind, src, base / "out", args.repeat)
+                imp, floor, pairs = _measure(kind, src, base / "out", args.repeat)
                 if imp["frames"] != floor["frames"]:
                     print(
                         f"{kind}: the import kept {imp['frames']} frames, the floor read "
@@ -326,11 +345,13 @@ def main() -> None:
                     )
                 a, b = imp["frames"] / imp["seconds"], floor["frames"] / floor["seconds"]
                 ca, cb = (r["cpu_s"] / r["frames"] * 1e6 for r in (imp, floor))
-                wall, cpu = a / b, ca / cb
+                walls, cpus = ([p[i] for p in pairs] for i in (0, 1))
+                wall, cpu = statistics.median(walls), statistics.median(cpus)
                 rss.append(imp["rss_mb"])
                 print(
                     f"{kind:10} {imp['frames']:7d} {a:9.1f} {b:8.1f} {wall:5.2f}x "
-                    f"{ca:9.0f} {cb:9.0f} {cpu:5.2f}x {imp['rss_mb']:7.0f} {floor['rss_mb']:8.0f}",
+                    f"{ca:9.0f} {cb:9.0f} {cpu:5.2f}x {imp['rss_mb']:7.0f} {floor['rss_mb']:8.0f}"
+                    f"   {min(walls):.2f}-{max(walls):.2f}x {min(cpus):.2f}-{max(cpus):.2f}x",
                     flush=True,
                 )
             growth = rss[1] / rss[0]

@@ -103,6 +103,7 @@ import sys, time, h5py, cv2, json, mmap
 import numpy as np
 sys.path.insert(0, sys.argv[2])
 from memory import peak_rss_mb
+from settle import settle
 path, mapped = sys.argv[1], sys.argv[3] == "mapped"
 def slices(f, X):  # X 128 frames at a time: read by h5py, or views of a map of the file
     for a in range(0, X.shape[0], 128):
@@ -115,6 +116,7 @@ def slices(f, X):  # X 128 frames at a time: read by h5py, or views of a map of 
         lo = start - start % mmap.ALLOCATIONGRANULARITY
         m = mmap.mmap(f.fileno(), start - lo + (b - a) * size, access=mmap.ACCESS_READ, offset=lo)
         yield np.frombuffer(m, np.uint8, (b - a) * size, start - lo).reshape(b - a, *X.shape[1:])
+settle()  # the libraries' start-up threads idle first (settle.py)
 c = cpu_s(); k = sys_s(); t = time.perf_counter(); n = 0
 with h5py.File(path, "r") as h5, open(path, "rb") as f:
     X = h5["X"]
@@ -136,8 +138,10 @@ import sys, time, json
 from pathlib import Path
 sys.path.insert(0, sys.argv[3])
 from memory import peak_rss_mb
+from settle import settle
 from atn_data.importers import ImportOptions, discover, run_job
 (job,) = discover(Path(sys.argv[1]))
+settle()  # the libraries' start-up threads idle first (settle.py)
 c = cpu_s(); k = sys_s(); t = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
 seconds = time.perf_counter() - t; left = children_left(); section_cpu = cpu_s() - c
