@@ -11,8 +11,11 @@ floor decodes each front frame at 1/8 scale, as the import must to find corrupt 
 decode every camera's frames with PyAV, read the parquet, resize to 320x160, JPEG-encode.
 export: read each frame's JPEG from the shards, decode it, encode every camera with PyAV at
 the export's codec and settings. Imports also hash their sources for the provenance and write
-MCAP; the floors do not. Every run is a process of its own (its peak RSS its own); each kind
-runs at half its size and at its size, to show that memory stays flat in a clip's length.
+MCAP; the floors do not. For the kinds whose messages pass through (bag, donkey, ros2) a peer
+runs too, for comparison and not as the target: the floor plus writing every message it read,
+as it read it, with the mcap library's stock Writer. Every run is a process of its own (its
+peak RSS its own); each kind runs at half its size and at its size, to show that memory stays
+flat in a clip's length.
 
 Default sizes (front frames) and the sizes real ones have: a comma2k19 segment is 1,200 (60 s
 at 20 Hz); a Challenge 2 bag 4,400 (HMB_1) to 15,000 (HMB_6), 33,808 all bags together, here
@@ -25,9 +28,10 @@ thousand frames, here 1,500 (three cameras); an export, a curated set of thousan
 
 The last lines say PASS or FAIL for each kind: wall frames/s at least 0.9x the floor's, CPU per
 frame at most 1.3x, peak RSS at most 1.1x at twice the length. On a shared machine the ratios
-move with what else runs and with the machine's own drift: `--repeat N` runs N pairs (import
-and floor one after the other, the first side alternating) and judges the median of the
-pairs' ratios; the absolute columns are each side's medians, the last two the pairs' range.
+move with what else runs and with the machine's own drift: `--repeat N` runs N rounds (the
+import, the floor and any peer back to back, the first side turning each round) and judges
+the median of the rounds' ratios; the absolute columns are each side's medians, the last two
+the rounds' range of the ratios to the floor.
 """
 
 from __future__ import annotations
@@ -194,6 +198,64 @@ with tempfile.TemporaryDirectory() as tmp:
             out.close()
 """,
 }
+# Peers, for comparison (not the target): the floor's work plus writing every message it read,
+# as it read it, with the mcap library's stock Writer (4 MB chunks, uncompressed, as the
+# import writes): the least any converter of that kind to MCAP does.
+_PEERS = {
+    "bag": """
+with AnyReader([src]) as r, open(out, "wb") as f:
+    w = Writer(f, chunk_size=4 * 1024 * 1024, compression=CompressionType.NONE)
+    w.start()
+    roles = ("camera", "steering", "imu")
+    conns = [c for c in r.connections if any(k in c.topic for k in roles)]
+    ids = {c.topic: w.register_channel(c.topic, "ros1", 0) for c in conns}
+    for conn, t, raw in r.messages(connections=conns):
+        msg = r.deserialize(raw, conn.msgtype)
+        if conn.topic.startswith("/center_camera"):
+            cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            n += 1
+        w.add_message(ids[conn.topic], t, raw, t)
+    w.finish()
+    os.fsync(f.fileno())
+""",
+    "donkey": """
+with open(out, "wb") as f:
+    w = Writer(f, chunk_size=4 * 1024 * 1024, compression=CompressionType.NONE)
+    w.start()
+    cam, rec_ch = w.register_channel("camera", "jpeg", 0), w.register_channel("record", "json", 0)
+    for cat in sorted(src.glob("catalog_*.catalog")):
+        for line in open(cat, "rb"):
+            rec = j.loads(line)
+            data = (src / "images" / rec["cam/image_array"]).read_bytes()
+            cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            t = int(rec["_timestamp_ms"]) * 1_000_000
+            w.add_message(cam, t, data, t)
+            w.add_message(rec_ch, t, line, t)
+            n += 1
+    w.finish()
+    os.fsync(f.fileno())
+""",
+    "ros2": """
+with AnyReader([src], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+  with open(out, "wb") as f:
+    w = Writer(f, chunk_size=4 * 1024 * 1024, compression=CompressionType.NONE)
+    w.start()
+    ids = {c.topic: w.register_channel(c.topic, "cdr", 0) for c in r.connections}
+    for conn, t, raw in r.messages(connections=r.connections):
+        msg = r.deserialize(raw, conn.msgtype)
+        if conn.msgtype == "sensor_msgs/msg/Image":
+            rows = np.asarray(msg.data).reshape(msg.height, msg.step)[:, : msg.width * 3]
+            bgr = np.ascontiguousarray(rows.reshape(msg.height, msg.width, 3))
+            raw = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+        elif conn.msgtype == "sensor_msgs/msg/CompressedImage":
+            cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            n += 1
+        w.add_message(ids[conn.topic], t, bytes(raw), t)
+    w.finish()
+    os.fsync(f.fileno())
+""",
+}
+_PEER_IMPORTS = "import os\nfrom mcap.writer import CompressionType, Writer"
 # What each floor imports, before its clock starts (the import's modules load in `discover`).
 _FLOOR_IMPORTS = {
     "comma2k19": "import av, cv2",
@@ -211,7 +273,7 @@ _FLOOR = (
     + """
 import tempfile
 {imports}
-src = Path(sys.argv[1]); n = 0
+src = Path(sys.argv[1]); out = sys.argv[2] if len(sys.argv) > 2 else None; n = 0
 settle()  # the libraries' start-up threads idle first (benchmarks/settle.py)
 c0 = cpu_s(); t0 = time.perf_counter()
 {body}
@@ -271,22 +333,35 @@ def make(kind: str, root: Path, frames: int) -> Path:
     return root / "shards"
 
 
-def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, list]:
-    """The import's and the floor's runs, `repeat` pairs, the side that goes first alternating:
-    the median time and CPU of each side, its highest peak RSS, and each pair's (wall, CPU)
-    ratio. A pair's two runs are seconds apart, so the machine's drift from one minute to the
-    next (half the speed on a shared VM) moves both; the ratios are judged pair by pair."""
+def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, list, list]:
+    """The import's and the floor's runs (and the peer's, where the kind has one), `repeat`
+    rounds, the order of the sides turning each round: the median time and CPU of each side,
+    its highest peak RSS, and each round's (wall, CPU) ratios of the import to the floor and to
+    the peer. A round's runs are seconds apart, so the machine's drift from one minute to the
+    next (half the speed on a shared VM) moves them alike; the ratios are judged round by
+    round."""
     code = _EXPORT if kind == "export" else _IMPORT
     target = out / "ds" if kind == "export" else out
     floor = _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind])
-    runs: tuple[list[dict], list[dict]] = ([], [])
+    sides = [
+        lambda: _run(code, str(src), str(target), _FLOOR_IMPORTS[kind]),
+        lambda: _run(floor, str(src)),
+    ]
+    if kind in _PEERS:
+        imports = _FLOOR_IMPORTS[kind] + "\n" + _PEER_IMPORTS
+        peer = _FLOOR.format(imports=imports, body=_PEERS[kind])
+        out.mkdir(parents=True, exist_ok=True)
+        sides.append(lambda: _run(peer, str(src), str(out / "peer.mcap")))
+    runs: list[list[dict]] = [[] for _ in sides]
     for k in range(repeat):
-        sides = [(0, lambda: _run(code, str(src), str(target), _FLOOR_IMPORTS[kind]))]
-        sides.append((1, lambda: _run(floor, str(src))))
-        for side, run in sides if k % 2 == 0 else sides[::-1]:
-            runs[side].append(run())
-    pairs = [_ratios(a, b) for a, b in zip(*runs, strict=True)]
-    return _median(runs[0]), _median(runs[1]), pairs
+        order = list(range(len(sides)))
+        for i in order[k % len(order) :] + order[: k % len(order)]:
+            runs[i].append(sides[i]())
+    floors = [_ratios(a, b) for a, b in zip(runs[0], runs[1], strict=True)]
+    peers = (
+        [_ratios(a, b) for a, b in zip(runs[0], runs[-1], strict=True)] if kind in _PEERS else []
+    )
+    return _median(runs[0]), _median(runs[1]), floors, peers
 
 
 def _ratios(imp: dict, floor: dict) -> tuple[float, float]:
@@ -337,7 +412,7 @@ def main() -> None:
             for frames in (sizes[kind] // 2, sizes[kind]):
                 base = Path(tmp) / f"{kind}-{frames}"
                 src = make(kind, base / "src", frames)
-                imp, floor, pairs = _measure(kind, src, base / "out", args.repeat)
+                imp, floor, pairs, peers = _measure(kind, src, base / "out", args.repeat)
                 if imp["frames"] != floor["frames"]:
                     print(
                         f"{kind}: the import kept {imp['frames']} frames, the floor read "
@@ -354,6 +429,9 @@ def main() -> None:
                     f"   {min(walls):.2f}-{max(walls):.2f}x {min(cpus):.2f}-{max(cpus):.2f}x",
                     flush=True,
                 )
+                if peers:
+                    peer_wall = statistics.median(p[0] for p in peers)
+                    peer_cpu = statistics.median(p[1] for p in peers)
             growth = rss[1] / rss[0]
             ok = wall >= TARGET_WALL and cpu <= TARGET_CPU and growth <= TARGET_RSS_GROWTH
             verdicts.append(
@@ -361,6 +439,11 @@ def main() -> None:
                 f"CPU per frame {cpu:.2f}x (<= {TARGET_CPU}x) at {sizes[kind]} frames; "
                 f"peak RSS x{growth:.2f} for twice the length (<= {TARGET_RSS_GROWTH})"
             )
+            if peers:
+                verdicts.append(
+                    f"{'':10}       against the floor + the stock mcap Writer (not a target): "
+                    f"wall {peer_wall:.2f}x, CPU per frame {peer_cpu:.2f}x"
+                )
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind] // 2}", ignore_errors=True)
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind]}", ignore_errors=True)
     print("\n".join(verdicts))
