@@ -518,7 +518,9 @@ def test_memory_stays_flat_as_the_bag_grows(tmp_path, storage, monkeypatch):
     """Messages stream: a bag three times as long takes no more memory to import. What an
     import holds at once is one chunk of the bag and one of the output (4 MB; 256 KB here,
     so that both bags span several of each), and a first import loads the modules an import
-    loads once: neither peak holds what the other does not."""
+    loads once. Each bag's peak is the lower of two imports: what grows with the bag grows in
+    both, while an allocation of something else in the process (another test's thread) that
+    fell in one of them does not."""
     import tracemalloc
 
     from atn_data import layout
@@ -533,15 +535,18 @@ def test_memory_stays_flat_as_the_bag_grows(tmp_path, storage, monkeypatch):
     for seconds in (12.0, 36.0):
         bag = write_ros2_bag(tmp_path / f"b{int(seconds)}", "autoware", storage, seconds).path
         sizes.append(sum(p.stat().st_size for p in bag.iterdir()))
-        tracemalloc.start()
-        try:
-            _import(bag, tmp_path / "out")
-            peaks.append(tracemalloc.get_traced_memory()[1])
-        finally:
-            tracemalloc.stop()
+        runs = []
+        for k in range(2):
+            tracemalloc.start()
+            try:
+                assert not _import(bag, tmp_path / f"out-{seconds:g}-{k}").up_to_date
+                runs.append(tracemalloc.get_traced_memory()[1])
+            finally:
+                tracemalloc.stop()
+        peaks.append(min(runs))
     assert sizes[1] > 2.5 * sizes[0]
     # keeping the extra frames' front JPEGs would add about a twelfth of the growth
-    assert peaks[1] < peaks[0] + (sizes[1] - sizes[0]) / 20
+    assert peaks[1] < peaks[0] + (sizes[1] - sizes[0]) / 20, (peaks, sizes)
 
 
 def _drive(store, t, rad):
