@@ -347,10 +347,10 @@ def main() -> None:
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
     floor, imp, write = _median_run(floors), _median_run(imports), _median_run(writes)
     mapped_floor = _median_run(mapped_floors)
-    round_ratios = sorted(
+    round_ratios = [  # in the order run: the machine's drift shows
         (i["section_cpu_s"] / i["frames"]) / (f["section_cpu_s"] / f["frames"])
         for f, i in zip(floors, imports, strict=True)
-    )
+    ]
     fps_floor = floor["frames"] / floor["seconds"]
     fps_import = imp["frames"] / imp["seconds"]
     ratio = fps_import / fps_floor
