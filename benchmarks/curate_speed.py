@@ -42,6 +42,7 @@ ALL_FEATURES = "--drop-test-twins --drop-blur"  # the features' options that are
 
 SECTION_CPU = """
 import os, resource
+from settle import settle  # benchmarks/settle.py: the libraries' start-up threads idle first
 def cpu_s():
     s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
@@ -57,6 +58,7 @@ from mcap.reader import SeekingReader
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 paths = [Path(p) for p in json.loads(sys.argv[1])]
 topic = sys.argv[2]
+settle()
 c = cpu_s(); t = time.perf_counter(); n = 0; total = 0.0
 for path in paths:
     with open(path, "rb") as f:
@@ -77,6 +79,7 @@ sys.path.insert(0, sys.argv[4])
 import atn_data.curate.pipeline  # polars, OpenCV, mcap: loaded before the clock starts
 from cli.app import app
 paths, out, extra = json.loads(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3])
+settle()
 c = cpu_s(); t = time.perf_counter()
 try:
     app(["-q", "curate", *paths, "--out", out, "--overwrite", *extra], standalone_mode=False)
@@ -145,7 +148,7 @@ def _run(code: str, *args: str, root: Path = ROOT) -> dict:
         stdout=subprocess.PIPE,
         text=True,
         cwd=root,
-        env={**os.environ, "PYTHONPATH": str(root)},
+        env={**os.environ, "PYTHONPATH": os.pathsep.join((str(root), str(HERE)))},
     )
     if proc.returncode != 0:
         raise SystemExit(f"benchmark child exited {proc.returncode}")
