@@ -403,7 +403,7 @@ def main() -> None:
     print(
         f"{'kind':10} {'frames':>7} {'import/s':>9} {'floor/s':>8} {'wall':>6} "
         f"{'CPU us/f':>9} {'floor us':>9} {'CPU':>6} {'RSS MB':>7} {'floor MB':>8}"
-        "   pairs: wall, CPU"
+        "   rounds: wall, CPU"
     )
     verdicts = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -412,7 +412,7 @@ def main() -> None:
             for frames in (sizes[kind] // 2, sizes[kind]):
                 base = Path(tmp) / f"{kind}-{frames}"
                 src = make(kind, base / "src", frames)
-                imp, floor, pairs, peers = _measure(kind, src, base / "out", args.repeat)
+                imp, floor, rounds, peers = _measure(kind, src, base / "out", args.repeat)
                 if imp["frames"] != floor["frames"]:
                     print(
                         f"{kind}: the import kept {imp['frames']} frames, the floor read "
@@ -420,7 +420,7 @@ def main() -> None:
                     )
                 a, b = imp["frames"] / imp["seconds"], floor["frames"] / floor["seconds"]
                 ca, cb = (r["cpu_s"] / r["frames"] * 1e6 for r in (imp, floor))
-                walls, cpus = ([p[i] for p in pairs] for i in (0, 1))
+                walls, cpus = ([r[i] for r in rounds] for i in (0, 1))
                 wall, cpu = statistics.median(walls), statistics.median(cpus)
                 rss.append(imp["rss_mb"])
                 print(
