@@ -119,23 +119,28 @@ def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str
 class SourceWatch:
     """Source files' size and modification time when an import opened them, to be checked
     before its output is kept: a source cut short or rewritten meanwhile would give frames
-    from two files, or from past its end (h5py reads zeros there without a word)."""
+    from two files, or from past its end (h5py reads zeros there without a word). `folders`:
+    every regular file (links followed) directly in each, as listed when the watch starts."""
 
-    def __init__(self, paths: list[Path]) -> None:
+    def __init__(self, paths: list[Path], folders: Iterable[Path] = ()) -> None:
         self._states = {p: _state(p) for p in paths}
+        self._folders = {folder: _folder_states(folder) for folder in folders}
 
     def check(self) -> None:
         """ChangedSourceError naming the first source that changed since; None if none did."""
         for path, (size, mtime_ns) in self._states.items():
             try:
-                now_size, now_mtime_ns = _state(path)
+                now = _state(path)
             except FileNotFoundError:
-                raise ChangedSourceError(path, "removed while it was imported") from None
-            if now_size != size:
-                why = f"changed while it was imported ({size} bytes, now {now_size})"
-                raise ChangedSourceError(path, why)
-            if now_mtime_ns != mtime_ns:
-                raise ChangedSourceError(path, "rewritten while it was imported")
+                now = None
+            _compare(path, (size, mtime_ns), now)
+        for folder, states in self._folders.items():
+            if not states:
+                continue
+            now_states = _folder_states(folder, names=states)
+            for name, was in states.items():
+                if now_states.get(name) != was:
+                    _compare(folder / name, was, now_states.get(name))
 
     @contextmanager
     def blamed(self, *errors: type[BaseException]) -> Iterator[None]:
@@ -148,9 +153,48 @@ class SourceWatch:
             raise
 
 
+def _compare(path: Path, was: tuple[int, int], now: tuple[int, int] | None) -> None:
+    """ChangedSourceError naming `path` when its state `now` (None: gone) is not what `was`."""
+    if now is None:
+        raise ChangedSourceError(path, "removed while it was imported")
+    if now[0] != was[0]:
+        why = f"changed while it was imported ({was[0]} bytes, now {now[0]})"
+        raise ChangedSourceError(path, why)
+    if now[1] != was[1]:
+        raise ChangedSourceError(path, "rewritten while it was imported")
+
+
 def _state(path: Path) -> tuple[int, int]:
     st = path.stat()
     return st.st_size, st.st_mtime_ns
+
+
+def _folder_states(folder: Path, names: Iterable[str] | None = None) -> dict[str, tuple[int, int]]:
+    """(size, mtime) by name of the regular files (links followed) directly in `folder`, or of
+    `names` in it (those gone left out); {} without the folder. Each file is stat'ed by name
+    relative to the folder's descriptor: a tub holds thousands of images, and a Path and its
+    stat each cost more than the rest of a frame's watch."""
+    flags = os.O_RDONLY | os.O_DIRECTORY | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(folder, flags)
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    states: dict[str, tuple[int, int]] = {}
+    try:
+        if names is None:
+            with os.scandir(fd) as it:
+                names = sorted(e.name for e in it if _is_file(e))
+        for name in names:
+            try:
+                st = os.stat(name, dir_fd=fd)
+            except FileNotFoundError:
+                continue
+            except OSError:  # a link in a loop since: as gone (its import refuses it)
+                continue
+            states[name] = (st.st_size, st.st_mtime_ns)
+    finally:
+        os.close(fd)
+    return states
 
 
 class BackgroundHash:
@@ -501,17 +545,6 @@ def check_time_ns(t_ns: int, where: Path, what: str) -> int:
             where, f"{what}: time {shown} ns is not one a recording holds (0 to 2^63-1)"
         )
     return t_ns
-
-
-def folder_files(folder: Path) -> list[Path]:
-    """The regular files (links included) directly in `folder`, in name order; [] without one.
-    What a watch over a folder of images covers (the listing's file types: no stat a file)."""
-    try:
-        with os.scandir(folder) as it:
-            names = sorted(e.name for e in it if _is_file(e))
-    except (FileNotFoundError, NotADirectoryError):
-        return []
-    return [folder / name for name in names]
 
 
 def _is_file(entry: os.DirEntry) -> bool:

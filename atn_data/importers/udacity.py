@@ -40,7 +40,6 @@ from atn_data.importers.common import (
     SourceWatch,
     bounded_lines,
     check_source,
-    folder_files,
     hash_file,
     make_provenance,
     open_source,
@@ -357,16 +356,18 @@ def import_udacity(
     ChangedSourceError, and no output."""
     csv_path = job.sources["csv"]
     check_source(csv_path, "driving log", root=csv_path.parent)
-    watch = SourceWatch(watched_files(csv_path.parent, csv_path))  # before anything is read
+    rec_dir = csv_path.parent
+    folders = [rec_dir / "IMG", rec_dir / "LABELS"]
+    watch = SourceWatch(watched_files(rec_dir, csv_path), folders)  # before anything is read
     with watch.blamed(BadInputError, OSError):
         return _import(job, csv_path, out_path, options, progress, sources, watch)
 
 
 def watched_files(rec_dir: Path, csv_path: Path) -> list[Path]:
-    """What a recording's import watches for changes: its driving log, the sidecar, every file
-    of `IMG/` and `LABELS/` (each one the provenance's folder digests cover)."""
-    tables = [p for p in (csv_path, rec_dir / SIDECAR_NAME) if p.is_file()]
-    return tables + folder_files(rec_dir / "IMG") + folder_files(rec_dir / "LABELS")
+    """What a recording's import watches for changes besides every file of `IMG/` and
+    `LABELS/` (the watch's folders; each one the provenance's folder digests cover): its
+    driving log and the sidecar."""
+    return [p for p in (csv_path, rec_dir / SIDECAR_NAME) if p.is_file()]
 
 
 def _import(job, csv_path, out_path, options, progress, sources, watch) -> ImportResult:
