@@ -25,7 +25,10 @@ import re
 import stat
 from collections import Counter
 from collections.abc import Iterator
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from functools import partial
+from itertools import islice
 from pathlib import Path
 
 import blake3
@@ -38,6 +41,7 @@ from atn_data.errors import (
     MissingSignalError,
     UnsafePathError,
 )
+from atn_data.frame_rows import FrameRows
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
     MAX_TABLE_BYTES,
@@ -49,7 +53,6 @@ from atn_data.importers.common import (
     bounded_lines,
     check_source,
     check_time_ns,
-    folder_files,
     jpeg_decodes,
     json_record,
     make_provenance,
@@ -58,6 +61,7 @@ from atn_data.importers.common import (
     read_source,
     source_file_entry,
 )
+from atn_data.importers.image_worker import ImageWorker, Item, answered
 from atn_data.importers.udacity import folder_entry
 from atn_data.layout import CAMERA_FRONT, RecordingWriter
 from atn_data.progress import Advance
@@ -71,6 +75,10 @@ SPEED_KEYS = ("enc/speed", "pos/speed")
 HUMAN_MODES = ("user",)
 _CATALOG = re.compile(r"^catalog_\d+\.catalog$")
 _IMAGE = re.compile(r"^[\w.-]+\.(jpg|jpeg|png)$", re.IGNORECASE)
+# Records whose images the worker reads at once, and batches read ahead of the writing: a few
+# MB of a tub's frames (160x120 JPEGs of ~5 KB) in flight.
+IMAGE_BATCH = 64
+BATCHES_AHEAD = 2
 
 
 def is_tub(folder: Path) -> bool:
@@ -185,6 +193,20 @@ def _records(tub: Path, manifest: TubManifest, result: ImportResult) -> Iterator
                 yield _Record(cat, line, index, record)
 
 
+def _timed(
+    records: Iterator[_Record], result: ImportResult, progress: Advance | None
+) -> Iterator[tuple[_Record, int]]:
+    """Each record with its time as ns; those without one are counted and left out."""
+    for record in records:
+        if progress:
+            progress(1)
+        t = _time_ns(record)
+        if t is None:
+            result.skipped["records without a timestamp"] += 1
+            continue
+        yield record, t
+
+
 def _number(rec: _Record, key: str | None, scale: float = 1.0) -> float | None:
     """A record's number times `scale`; None when absent, not a number, NaN or infinite (as
     DonkeyCar writes a missing reading). A number no float holds is one BadFieldError."""
@@ -266,24 +288,45 @@ class _Images:
             self._fd = None
 
 
-def _image(images: _Images, name: object, result: ImportResult) -> tuple[bytes, str] | None:
-    """A record's image bytes and format, or None (counted) when unusable."""
+def _image(images: _Images, name: object) -> tuple[bytes, str] | str:
+    """A record's image bytes and format, or why its record is skipped."""
     if not isinstance(name, str) or not _IMAGE.match(name):
-        result.skipped["records without an image name"] += 1
-        return None
+        return "records without an image name"
     try:
         data = images.read(name)
     except FileNotFoundError:
-        result.skipped["records whose image is missing"] += 1
-        return None
+        return "records whose image is missing"
     except UnsafePathError as exc:
-        result.skipped[f"images refused ({exc.problem})"] += 1
-        return None
+        return f"images refused ({exc.problem})"
     fmt = "png" if data.startswith(b"\x89PNG") else "jpeg"
     if not data or not (data.startswith(b"\xff\xd8") or fmt == "png") or not jpeg_decodes(data):
-        result.skipped["zero-byte or corrupt images"] += 1
-        return None
+        return "zero-byte or corrupt images"
     return data, fmt
+
+
+def _read_images(tub: Path, names: list[object]) -> list[Item]:
+    """In the image worker: each named image's bytes, format and digest, or why its record is
+    skipped (reading, hashing and checking the images are half a tub's import)."""
+    with _Images(tub) as images:
+        out: list[Item] = []
+        for name in names:
+            got = _image(images, name)
+            out.append(got if isinstance(got, str) else (*got, images.digests[str(name)]))
+        return out
+
+
+def _with_images(
+    records: Iterator[tuple[_Record, int]], worker: ImageWorker
+) -> Iterator[tuple[_Record, int, Item]]:
+    """Each (record, time) with its image as the worker read it, in order, IMAGE_BATCH
+    records a batch."""
+
+    def batches() -> Iterator[tuple[list, list[object]]]:
+        while batch := list(islice(records, IMAGE_BATCH)):
+            yield batch, [record.fields.get("cam/image_array") for record, _ in batch]
+
+    for batch, items in answered(worker, batches()):
+        yield from ((record, t, item) for (record, t), item in zip(batch, items, strict=True))
 
 
 def import_donkey(
@@ -292,62 +335,62 @@ def import_donkey(
     options: ImportOptions,
     progress: Advance | None = None,
 ) -> ImportResult:
-    """Import one tub into `out_path` (atomically). Images pass through untouched."""
+    """Import one tub into `out_path` (atomically). Images pass through untouched; a worker
+    process reads and checks them a few batches ahead (`_read_images`, `ImageWorker`)."""
     tub = job.sources["tub"]
     result = ImportResult(job=job, output=out_path)
-    watch = SourceWatch(watched_files(tub))  # before anything is read
-    with watch.blamed(BadInputError, OSError):
-        return _import(job, tub, out_path, options, progress, result, watch)
+    watch = SourceWatch(watched_files(tub), folders=[tub / IMAGES])  # before anything is read
+    # the worker forked before this process starts threads (the tables' hash)
+    with ImageWorker(partial(_read_images, tub), slots=BATCHES_AHEAD + 1) as worker:
+        with watch.blamed(BadInputError, OSError, BrokenProcessPool):
+            return _import(job, tub, out_path, options, progress, result, watch, worker)
 
 
 def watched_files(tub: Path) -> list[Path]:
-    """What a tub's import watches for changes: the manifest, the catalogs and their manifests,
-    every image: each one the provenance's digest covers."""
-    tables = [p for p in folder_files(tub) if p.name == MANIFEST or p.name.startswith("catalog_")]
-    return tables + folder_files(tub / IMAGES)
+    """What a tub's import watches for changes besides every image (the watch's folder): the
+    manifest, the catalogs and their manifests, each one the provenance's digest covers."""
+    with os.scandir(tub) as it:
+        names = sorted(e.name for e in it if e.name == MANIFEST or e.name.startswith("catalog_"))
+    return [tub / name for name in names if (tub / name).is_file()]
 
 
-def _import(job, tub, out_path, options, progress, result, watch) -> ImportResult:
+def _import(job, tub, out_path, options, progress, result, watch, worker) -> ImportResult:
     manifest = read_manifest(tub)
     hashes = BackgroundHash([], entries=lambda: table_entries(job))
     scale = options.donkey_max_angle_deg
     times: list[int] = []
+    digests: dict[str, str] = {}
     modes: Counter = Counter()
     speed_key = next((k for k in SPEED_KEYS if k in manifest.inputs), None)
-    with RecordingWriter(out_path) as writer, _Images(tub) as images:
-        for record in _records(tub, manifest, result):
-            if progress:
-                progress(1)
-            t = _time_ns(record)
-            if t is None:
-                result.skipped["records without a timestamp"] += 1
+    timed = _timed(_records(tub, manifest, result), result, progress)
+    with RecordingWriter(out_path) as writer:
+        rows = FrameRows(writer, CAMERA_FRONT, "road_wheel")
+        for record, t, image in _with_images(timed, worker):
+            if isinstance(image, str):
+                result.skipped[image] += 1
                 continue
             fields = record.fields
-            image = _image(images, fields.get("cam/image_array"), result)
-            if image is None:
-                continue
+            data, fmt, digests[fields["cam/image_array"]] = image
             mode = fields.get("user/mode")
             # -1 is full left; the layout's steering is positive right: same sign.
             steer = _number(record, "user/angle", scale)
             speed = _number(record, speed_key)
             throttle = _number(record, "user/throttle")
-            writer.image(CAMERA_FRONT, t, *image)
             times.append(t)
             modes[str(mode)] += 1
             if mode is not None and mode not in HUMAN_MODES:
                 result.skipped["records steered by the autopilot (no human steering)"] += 1
+                steer = None
             elif steer is None:
                 result.skipped["records without a user/angle"] += 1
-            else:
-                writer.steering(t, steer, "road_wheel")
-            writer.kinematics(t, speed_mps=speed)
-            writer.controls(t, throttle=throttle, brake=None)
+            rows.add(t, data, fmt, steer, speed_mps=speed, throttle=throttle)
+        rows.flush()
         if not times:
             raise EmptyRecordingError(tub, f"no usable records ({_describe(result)})")
         dt = np.diff(np.asarray(times, dtype=np.int64))
         rate = round(1e9 / float(np.median(dt)), 3) if len(dt) and np.median(dt) > 0 else 0.0
         sources = hashes.result()
-        entry = folder_entry(images.folder, images.digests)
+        entry = folder_entry(tub / IMAGES, digests)
         sources += [entry] if entry else []
         watch.check()  # the frames and the digests are of the files as they were at the start
         prov = make_provenance(
