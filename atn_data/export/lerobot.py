@@ -243,14 +243,19 @@ class _FrameReader:
     def image(self, row: dict[str, Any], camera: str) -> np.ndarray:
         """RGB uint8 of `camera` at manifest row `row`."""
         prefix = "frame" if camera == "front" else camera
-        offset, length = int(row[f"{prefix}_offset"]), int(row[f"{prefix}_length"])
-        path = self.root / row["shard"]
-        buf = os.pread(self._fd(row["shard"]), length, offset)
+        span = row["shard"], row[f"{prefix}_offset"], row[f"{prefix}_length"]
+        return self.decoded(*span, row["index"], camera)
+
+    def decoded(self, shard: str, offset: int, length: int, index: int, camera: str) -> np.ndarray:
+        """RGB uint8 of `camera`'s image of frame `index`: `length` bytes at `offset` of
+        `shard`, as a manifest row records it."""
+        buf = os.pread(self._fd(shard), int(length), int(offset))
         if len(buf) != length:
-            raise BadInputError(path, "shard is truncated")
+            raise BadInputError(self.root / shard, "shard is truncated")
         img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR_RGB)
         if img is None:
-            raise BadInputError(path, f"{camera} image of frame {row['index']} does not decode")
+            why = f"{camera} image of frame {index} does not decode"
+            raise BadInputError(self.root / shard, why)
         return img
 
     def close(self) -> None:
@@ -382,7 +387,7 @@ class _Writer:
         }
         data = _DataFiles(self.root, self.schema)
         episodes: list[dict[str, Any]] = []
-        progress.start("export to LeRobot", plan.rows.height)
+        progress.start("export to LeRobot", plan.rows.height * len(plan.cameras))
         try:
             for ep, (start, end) in enumerate(zip(plan.starts, plan.ends, strict=True)):
                 record = self._episode(ep, int(start), int(end), reader, videos, data, progress)
@@ -417,13 +422,17 @@ class _Writer:
         image_stats = {key: ImageStats() for key in self.keys}
         for v in videos.values():
             v.begin_episode(n)
-        for i, row in enumerate(rows.iter_rows(named=True)):
-            for camera, key in zip(plan.cameras, self.keys, strict=True):
-                rgb = _fit(reader.image(row, camera), plan.size)
+        # a camera's frames one after another, as LeRobot encodes an episode's videos: one
+        # encoder works at a time (three interleaved frame by frame cost ~10 % more CPU)
+        for camera, key in zip(plan.cameras, self.keys, strict=True):
+            prefix = "frame" if camera == "front" else camera
+            spans = rows.select("shard", f"{prefix}_offset", f"{prefix}_length", "index")
+            for i, (shard, offset, length, index) in enumerate(spans.iter_rows()):
+                rgb = _fit(reader.decoded(shard, offset, length, index, camera), plan.size)
                 videos[key].add(rgb)
                 if i in sampled:
                     image_stats[key].add(rgb)
-            progress.advance(1)
+                progress.advance(1)
         columns = self._columns(rows, ep, start)
         table = pa.table(
             [_column(columns[f.name], f.type) for f in self.schema], schema=self.schema
