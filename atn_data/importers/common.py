@@ -7,7 +7,6 @@ import json
 import math
 import mmap
 import os
-import queue
 import stat
 import threading
 from collections import Counter, deque
@@ -406,64 +405,10 @@ def computed_ahead(
             yield pending.popleft().result()
 
 
-def jpeg_decodes(data: bytes) -> bool:
+def jpeg_decodes(data: bytes | memoryview) -> bool:
     """Whether a frame decodes, judged as curate judges it (1/8 scale, OpenCV)."""
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8)
     return img is not None
-
-
-class BackgroundDecodeCheck:
-    """`jpeg_decodes` of frames an import writes whatever they hold (it only counts those that
-    do not decode), in a thread: OpenCV releases the GIL while it decodes, so the check runs on
-    the other core beside the reading and writing. Frames go in batches through a bounded
-    queue (memory: `BATCH * QUEUED` frames at most); use as a context manager."""
-
-    BATCH = 32
-    QUEUED = 4
-
-    def __init__(self) -> None:
-        self._batch: list[bytes] = []
-        self._queue: queue.Queue[list[bytes] | None] = queue.Queue(self.QUEUED)
-        self._failed = 0
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while (batch := self._queue.get()) is not None:
-            if self._error is None:
-                try:
-                    self._failed += sum(not jpeg_decodes(data) for data in batch)
-                except BaseException as exc:  # surfaced in undecodable()
-                    self._error = exc
-
-    def submit(self, data: bytes) -> None:
-        """Check `data` later; it must not change meanwhile (bytes)."""
-        self._batch.append(data)
-        if len(self._batch) >= self.BATCH:
-            self._queue.put(self._batch)
-            self._batch = []
-
-    def undecodable(self) -> int:
-        """How many of the frames submitted do not decode, once all are checked."""
-        self._stop()
-        if self._error is not None:
-            raise self._error
-        return self._failed
-
-    def _stop(self) -> None:
-        if self._thread.is_alive():
-            if self._batch:
-                self._queue.put(self._batch)
-                self._batch = []
-            self._queue.put(None)
-            self._thread.join()
-
-    def __enter__(self) -> BackgroundDecodeCheck:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop()
 
 
 # -- checked reading: bounded lines, JSON records, numpy files, times, watched folders ----------

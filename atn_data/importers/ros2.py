@@ -24,7 +24,6 @@ from atn_data.errors import (
 )
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
-    BackgroundDecodeCheck,
     BackgroundHash,
     ImportJob,
     ImportOptions,
@@ -32,6 +31,7 @@ from atn_data.importers.common import (
     encode_bgr,
     make_provenance,
 )
+from atn_data.importers.decode_check import DecodeCheck
 from atn_data.importers.ros2_bag import (
     CheckedBag,
     bag_root,
@@ -333,10 +333,11 @@ def import_ros2(
         roles = resolve_roles(bag_path, bag.types, bag.fielddefs, options.topics)
         roles.check()
         bag.check_one_type({*roles.cameras.values(), *(s.topic for s in roles.signals.values())})
-        hashes = BackgroundHash(bag.files, entries=lambda: source_entries(bag_path, bag.files))
         total = sum(bag.counts.values())
         read = 0
-        with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
+        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
+            # the check's process forked first, before the hash's thread starts
+            hashes = BackgroundHash(bag.files, entries=lambda: source_entries(bag_path, bag.files))
             run = _Run(bag, roles, writer, options, result, check)
             for conn, log_ns, raw in bag.messages(run.topics()):
                 run.message(conn, log_ns, raw)

@@ -33,7 +33,6 @@ from atn_data.errors import (
 from atn_data.importers.common import (
     MAX_TABLE_BYTES,
     MAX_TIME_NS,
-    BackgroundDecodeCheck,
     ImportJob,
     ImportOptions,
     ImportResult,
@@ -46,6 +45,7 @@ from atn_data.importers.common import (
     read_source,
     source_file_entry,
 )
+from atn_data.importers.decode_check import DecodeCheck
 from atn_data.layout import (
     CAMERA_FRONT,
     CAMERA_LEFT,
@@ -379,7 +379,7 @@ def _import(job, csv_path, out_path, options, progress, sources, watch) -> Impor
         raise EmptyRecordingError(csv_path, f"no usable rows ({_describe(result)})")
     truth = _sidecar(csv_path.parent, result)
     times: list[int] = []
-    with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
+    with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
         for row in _progress(rows, progress):
             if _write_row(writer, row, truth, result, check):
                 times.append(row.time_ns)
@@ -431,7 +431,7 @@ def _write_row(
     row: Row,
     truth: dict[str, Truth],
     result: ImportResult,
-    check: BackgroundDecodeCheck,
+    check: DecodeCheck,
 ) -> bool:
     """Write one row's messages; False when its centre image is missing (row skipped)."""
     front = _read_image(row.images[0], result, "center")

@@ -34,7 +34,6 @@ from atn_data.errors import (
     UnsafePathError,
 )
 from atn_data.importers.common import (
-    BackgroundDecodeCheck,
     BackgroundHash,
     ImportJob,
     ImportOptions,
@@ -45,6 +44,7 @@ from atn_data.importers.common import (
     make_provenance,
     source_file_entry,
 )
+from atn_data.importers.decode_check import DecodeCheck
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
 from atn_data.progress import Advance
 from schemas.constants import LINCOLN_MKZ_STEER_RATIO
@@ -303,11 +303,11 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
         if not any(c.topic == STEERING_REPORT for c in wanted):
             raise MissingSignalError(bag, f"no {STEERING_REPORT} topic")
         types = {c.topic: c.msgtype for c in reader.connections}
-        hashes = BackgroundHash([bag])
         counts: Counter = Counter()
         front_times: list[int] = []
         imu = _Imu()
-        with RecordingWriter(out_path, direct=True) as writer, BackgroundDecodeCheck() as check:
+        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
+            hashes = BackgroundHash([bag])  # its thread started after the check's fork
             for conn, bag_ns, raw in reader.messages(wanted):
                 if progress:
                     progress(1)
@@ -388,7 +388,7 @@ def _yaw_dps(msg: object) -> float | None:
     return None if z is None else -math.degrees(z)
 
 
-def _write_image(writer, topic, t, msg, options, result, check: BackgroundDecodeCheck) -> bool:
+def _write_image(writer, topic, t, msg, options, result, check: DecodeCheck) -> bool:
     if hasattr(msg, "format"):  # sensor_msgs/CompressedImage: passed through untouched
         data = np.asarray(msg.data, dtype=np.uint8).tobytes()
         if data.startswith(b"\x89PNG"):

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
 from atn_data.errors import BadInputError
 from atn_data.importers import image_worker
-from atn_data.importers.image_worker import BrokenProcessPool, ImageWorker, answered
+from atn_data.importers.image_worker import ImageWorker, answered
 
 
 def _read(names: list[object]) -> list[image_worker.Item]:
@@ -65,12 +66,12 @@ def _die(names):
 def test_a_worker_that_dies_is_a_broken_pool_naming_its_exit_code():
     with ImageWorker(_die) as worker:
         worker.submit([1])
-        with pytest.raises(BrokenProcessPool, match="exit code 3"):
+        with pytest.raises(BrokenProcessPool, match=r"image worker process died \(exit code 3\)"):
             worker.answer()
 
 
 def test_without_fork_the_batches_are_read_here(monkeypatch):
-    monkeypatch.setattr(image_worker.multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    monkeypatch.setattr(image_worker, "can_fork", lambda: False)
     with ImageWorker(_read) as worker:
         got = list(answered(worker, iter(_batches(4))))
     assert all(item[2].startswith(f"{os.getpid()}:") for _, items in got for item in items[:-1])
