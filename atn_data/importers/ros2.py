@@ -28,10 +28,10 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
-    encode_bgr,
     make_provenance,
 )
 from atn_data.importers.decode_check import DecodeCheck
+from atn_data.importers.encode_ahead import EncodeAhead
 from atn_data.importers.ros2_bag import (
     CheckedBag,
     bag_root,
@@ -177,7 +177,8 @@ class _Latest:
 
 
 class _Run:
-    """One import's state: the writer, the roles by topic, and what was kept or skipped."""
+    """One import's state: the writes (in order, raw frames encoded ahead: `EncodeAhead`), the
+    roles by topic, and what was kept or skipped."""
 
     def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result, check) -> None:
         self.bag, self.roles, self.writer, self.check = bag, roles, writer, check
@@ -317,7 +318,7 @@ class _Run:
                     f"raw {topic} images of an encoding not read ({printable(msg.encoding, 40)})"
                 ] += 1
                 return False
-        self.writer.image(topic, t, encode_bgr(bgr, self.options), self.options.image_format)
+        self.writer.raw_image(topic, t, bgr, self.options.image_format)  # encoded ahead
         return True
 
 
@@ -336,14 +337,16 @@ def import_ros2(
         total = sum(bag.counts.values())
         read = 0
         with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
-            # the check's process forked first, before the hash's thread starts
-            hashes = BackgroundHash(bag.files, entries=lambda: source_entries(bag_path, bag.files))
-            run = _Run(bag, roles, writer, options, result, check)
-            for conn, log_ns, raw in bag.messages(run.topics()):
-                run.message(conn, log_ns, raw)
-                read += 1
-                if progress:
-                    progress(1)
+            with EncodeAhead(writer, options) as ahead:
+                # the helpers forked first, before the hash's thread starts
+                files = bag.files
+                hashes = BackgroundHash(files, entries=lambda: source_entries(bag_path, files))
+                run = _Run(bag, roles, ahead, options, result, check)
+                for conn, log_ns, raw in bag.messages(run.topics()):
+                    run.message(conn, log_ns, raw)
+                    read += 1
+                    if progress:
+                        progress(1)
             front = roles.cameras["front"]
             if not run.front_times:
                 why = "; ".join(f"{n} {what}" for what, n in sorted(result.skipped.items()))
