@@ -27,8 +27,9 @@ SLOT_BYTES = 16 * 1024 * 1024  # a raw frame and its JPEG (a 1920x1080 BGR frame
 
 class EncodeAhead:
     """`image`, `raw_image`, `steering` and `kinematics` of a RecordingWriter, written in call
-    order; `raw_image` has its frame encoded (`encode_bgr`) by the helper. Leaving the block
-    writes what is held; the helper's error is raised by the call that reaches its answer."""
+    order; `raw_image` has a frame of AHEAD_PIXELS or more encoded (`encode_bgr`) by the
+    helper, forked at the first such frame. Leaving the block writes what is held; the
+    helper's error is raised by the call that reaches its answer."""
 
     def __init__(self, writer: RecordingWriter, options: ImportOptions) -> None:
         self._writer, self._options = writer, options
@@ -38,10 +39,14 @@ class EncodeAhead:
         self._forked: Forked | None = None
 
     def __enter__(self) -> EncodeAhead:
-        if can_fork():
+        return self
+
+    def _helper(self) -> Forked | None:
+        """The encoder, forked at the first frame it takes (most bags have none that big)."""
+        if self._forked is None and can_fork():
             handler = partial(_encode, options=self._options)
             self._forked = Forked(handler, SLOTS * SLOT_BYTES, "frame encoder").__enter__()
-        return self
+        return self._forked
 
     def __exit__(self, exc_type, *exc: object) -> None:
         try:
@@ -55,7 +60,7 @@ class EncodeAhead:
     def raw_image(self, topic: str, t: int, bgr: np.ndarray, fmt: str) -> None:
         """Frame `bgr` (uint8 H x W x 3), encoded, written in its place."""
         small = bgr.shape[0] * bgr.shape[1] < AHEAD_PIXELS
-        if self._forked is None or small or bgr.nbytes > SLOT_BYTES // 2 or bgr.dtype != np.uint8:
+        if small or bgr.nbytes > SLOT_BYTES // 2 or bgr.dtype != np.uint8 or not self._helper():
             self._write(self._writer.image, (topic, t, encode_bgr(bgr, self._options), fmt), {})
             return
         if len(self._in_flight) == SLOTS:

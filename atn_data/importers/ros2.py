@@ -338,7 +338,8 @@ def import_ros2(
         read = 0
         with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
             with EncodeAhead(writer, options) as ahead:
-                # the helpers forked first, before the hash's thread starts
+                # the decode check forked before the hash's thread starts; the encoder (only
+                # for large raw frames) forks at its first frame, from this thread
                 files = bag.files
                 hashes = BackgroundHash(files, entries=lambda: source_entries(bag_path, files))
                 run = _Run(bag, roles, ahead, options, result, check)
