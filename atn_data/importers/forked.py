@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import mmap
 import multiprocessing
+import signal
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing.connection import Connection
@@ -88,7 +89,10 @@ class Forked:
 
 def _serve(conn: Connection, parents: Connection, memory: mmap.mmap, handler: Handler) -> None:
     """The child: answer each request until told to stop or the parent is gone (its end of
-    the pipe, inherited at the fork, closed here first: else the parent's death is not seen)."""
+    the pipe, inherited at the fork, closed here first: else the parent's death is not seen).
+    Ctrl-C reaches the whole process group: the import handles it, and this child goes when
+    the import closes the pipe, without a traceback of its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parents.close()
     while True:
         try:

@@ -38,3 +38,31 @@ def test_the_helper_of_a_killed_import_exits():
     assert not _alive(pid)
     assert proc.stdout.read() == b""  # and nothing holds the pipe open
     assert os.getpid() != pid
+
+
+_INTERRUPTED_IMPORT = """
+import os, signal, time
+from atn_data.importers.forked import Forked
+with Forked(lambda memory, request: request, 4096, "test helper") as helper:
+    helper.send(1)
+    assert helper.answer() == 1
+    try:
+        os.killpg(os.getpgid(0), signal.SIGINT)  # Ctrl-C, as a terminal sends it: to the group
+        time.sleep(5)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+    time.sleep(0.5)  # the helper's time to say something, if it would
+    helper.send(2)
+    assert helper.answer() == 2
+"""
+
+
+def test_ctrl_c_is_the_imports_to_handle_and_the_helper_says_nothing():
+    proc = subprocess.run(
+        [sys.executable, "-c", _INTERRUPTED_IMPORT],
+        capture_output=True,
+        timeout=60,
+        start_new_session=True,
+    )
+    assert proc.stdout == b"interrupted\n"
+    assert b"Traceback" not in proc.stderr, proc.stderr.decode()
