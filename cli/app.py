@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import sys
+from concurrent.futures.process import BrokenProcessPool
 from typing import Annotated
 
 import typer
 
 from atn_data import __version__
 from atn_data.errors import AtnDataError
-from cli.common import BAD_INPUT, State, report_error
+from cli.common import BAD_INPUT, State, error_line, report_error
 from cli.help import Group
 
 app = typer.Typer(
@@ -90,5 +91,10 @@ def main() -> None:
             raise
         report_error(exc)
         sys.exit(BAD_INPUT)
+    except BrokenProcessPool as exc:  # a worker or helper process killed (the OOM killer)
+        if State.debug:
+            raise
+        error_line(f"{exc}: killed from outside (out of memory?); nothing half-written is kept")
+        sys.exit(1)
     except KeyboardInterrupt:
         sys.exit(130)

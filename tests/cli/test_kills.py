@@ -3,6 +3,7 @@ killed process staged (`.NAME.partial-PID`), and nothing finished-looking was ev
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -163,3 +164,21 @@ def test_train_killed_then_rerun_leaves_no_partial(shards, tmp_path, run_cli, po
     assert r.code == 0, r.err
     assert _hidden(run) == []
     assert {"model.safetensors", "train.rrd"} <= {p.name for p in run.iterdir()}
+
+
+def test_a_helper_killed_mid_import_is_one_line_and_no_output(tmp_path, run_cli, monkeypatch):
+    """The tub's image worker killed from outside (as the OOM killer does): one error line
+    naming the process and its signal, exit 1, and no recording left behind."""
+    from atn_data.importers import donkey
+    from tests.fixtures.donkey_tub import write_donkey_tub
+
+    write_donkey_tub(tmp_path / "tub", records=300)
+
+    def killed(tub, names):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    monkeypatch.setattr(donkey, "_read_images", killed)
+    r = run_cli("-q", "import", tmp_path / "tub", "--out", tmp_path / "rec")
+    assert r.code == 1
+    assert r.err.count("\n") == 1 and "image worker process died (exit code -9)" in r.err
+    assert not (tmp_path / "rec").exists() or not any((tmp_path / "rec").iterdir())
