@@ -75,7 +75,7 @@ class Forked:
         """The answer to the oldest request not yet answered."""
         try:
             kind, value = self._conn.recv()
-        except EOFError:
+        except (EOFError, ConnectionResetError):  # reset: it died with our request unread
             raise self._died() from None
         if kind == "error":
             raise value
@@ -97,7 +97,7 @@ def _serve(conn: Connection, parents: Connection, memory: mmap.mmap, handler: Ha
     while True:
         try:
             request = conn.recv()
-        except EOFError:
+        except (EOFError, ConnectionResetError):  # the importer is gone
             break
         if request is None:
             break
@@ -105,5 +105,21 @@ def _serve(conn: Connection, parents: Connection, memory: mmap.mmap, handler: Ha
             answer = ("ok", handler(memory, request))
         except BaseException as exc:  # noqa: BLE001 - raised in the importer, as it came
             answer = ("error", exc)
-        conn.send(answer)
+        try:
+            _send(conn, answer)
+        except (BrokenPipeError, ConnectionResetError):  # the importer is gone
+            break
     conn.close()
+
+
+def _send(conn: Connection, answer: tuple[str, object]) -> None:
+    """Send an answer; an error that does not pickle goes as its type's name and text."""
+    try:
+        conn.send(answer)
+    except (BrokenPipeError, ConnectionResetError):
+        raise
+    except Exception:  # noqa: BLE001 - pickling an error can raise anything
+        kind, value = answer
+        if kind != "error":
+            raise
+        conn.send(("error", RuntimeError(f"{type(value).__name__}: {value}")))

@@ -1,4 +1,4 @@
-"""A forked helper goes when the import that forked it is killed."""
+"""A forked helper goes quietly with the import that forked it, and its errors come back."""
 
 from __future__ import annotations
 
@@ -6,6 +6,10 @@ import os
 import subprocess
 import sys
 import time
+
+import pytest
+
+from atn_data.importers.forked import Forked
 
 _KILLED_IMPORT = """
 import os, signal
@@ -66,3 +70,22 @@ def test_ctrl_c_is_the_imports_to_handle_and_the_helper_says_nothing():
     )
     assert proc.stdout == b"interrupted\n"
     assert b"Traceback" not in proc.stderr, proc.stderr.decode()
+
+
+class _Unpicklable(Exception):
+    def __reduce__(self):
+        raise TypeError("not picklable")
+
+
+def _raise_unpicklable(memory, request):
+    raise _Unpicklable("the helper's own error")
+
+
+def test_an_error_that_does_not_pickle_comes_back_as_its_text():
+    with Forked(_raise_unpicklable, 4096, "test helper") as helper:
+        helper.send(1)
+        with pytest.raises(RuntimeError, match="_Unpicklable: the helper's own error"):
+            helper.answer()
+        helper.send(2)  # and it goes on answering
+        with pytest.raises(RuntimeError):
+            helper.answer()
