@@ -423,7 +423,7 @@ class _Writer:
         for v in videos.values():
             v.begin_episode(n)
         # a camera's frames one after another, as LeRobot encodes an episode's videos: one
-        # encoder works at a time (three interleaved frame by frame cost ~10 % more CPU)
+        # encoder works at a time (interleaved frame by frame cost more: benchmarks/README.md)
         for camera, key in zip(plan.cameras, self.keys, strict=True):
             prefix = "frame" if camera == "front" else camera
             spans = rows.select("shard", f"{prefix}_offset", f"{prefix}_length", "index")

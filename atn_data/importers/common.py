@@ -186,9 +186,7 @@ def _folder_states(folder: Path, names: Iterable[str] | None = None) -> dict[str
         for name in names:
             try:
                 st = os.stat(name, dir_fd=fd)
-            except FileNotFoundError:
-                continue
-            except OSError:  # a link in a loop since: as gone (its import refuses it)
+            except OSError:  # gone, or a link in a loop since: as gone (its import refuses it)
                 continue
             states[name] = (st.st_size, st.st_mtime_ns)
     finally:

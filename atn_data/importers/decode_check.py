@@ -24,8 +24,8 @@ class DecodeCheck:
     def __init__(self, slot_bytes: int = SLOT_BYTES) -> None:
         self._slot_bytes = slot_bytes
         self._forked: Forked | None = None
-        self._sizes: list[int] = []  # the open batch's frames in its slot, or None: sent whole
-        self._whole: list[bytes] = []
+        self._sizes: list[int] = []  # the open batch's frames laid in its slot
+        self._whole: list[bytes] = []  # and those too large for a slot, sent whole
         self._slot, self._pos = 0, 0
         self._in_flight: deque[int] = deque()
         self._failed = 0

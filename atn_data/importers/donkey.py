@@ -236,12 +236,11 @@ def _time_ns(rec: _Record) -> int | None:
 class _Images:
     """The tub's `images/` folder, resolved once and held open: an image that is a regular file
     is opened by name in it without following a link; a link, or anything else, is opened the
-    checked way (`read_source`). Each digest is kept, so the folder's provenance entry reads
-    none of them again."""
+    checked way (`read_source`). Each read gives the image's digest too, so the folder's
+    provenance entry reads none of them again."""
 
     def __init__(self, tub: Path) -> None:
         self.tub, self.folder = tub, tub / IMAGES
-        self.digests: dict[str, str] = {}
         self._fd: int | None = None
         try:
             real = self.folder.resolve(strict=True)
@@ -251,12 +250,12 @@ class _Images:
         except (OSError, RuntimeError):  # no folder, not one, a loop: each read says
             self._fd = None
 
-    def read(self, name: str) -> bytes:
+    def read(self, name: str) -> tuple[bytes, str]:
+        """The image's bytes and their digest."""
         data = self._plain(name)
         if data is None:
             data = read_source(self.folder / name, root=self.tub)
-        self.digests[name] = blake3.blake3(data).hexdigest()
-        return data
+        return data, blake3.blake3(data).hexdigest()
 
     def _plain(self, name: str) -> bytes | None:
         """The bytes of `name` when it is a regular file in the folder; None otherwise."""
@@ -288,12 +287,12 @@ class _Images:
             self._fd = None
 
 
-def _image(images: _Images, name: object) -> tuple[bytes, str] | str:
-    """A record's image bytes and format, or why its record is skipped."""
+def _image(images: _Images, name: object) -> Item:
+    """A record's image bytes, format and digest, or why its record is skipped."""
     if not isinstance(name, str) or not _IMAGE.match(name):
         return "records without an image name"
     try:
-        data = images.read(name)
+        data, digest = images.read(name)
     except FileNotFoundError:
         return "records whose image is missing"
     except UnsafePathError as exc:
@@ -301,18 +300,14 @@ def _image(images: _Images, name: object) -> tuple[bytes, str] | str:
     fmt = "png" if data.startswith(b"\x89PNG") else "jpeg"
     if not data or not (data.startswith(b"\xff\xd8") or fmt == "png") or not jpeg_decodes(data):
         return "zero-byte or corrupt images"
-    return data, fmt
+    return data, fmt, digest
 
 
 def _read_images(tub: Path, names: list[object]) -> list[Item]:
     """In the image worker: each named image's bytes, format and digest, or why its record is
     skipped (reading, hashing and checking the images are half a tub's import)."""
     with _Images(tub) as images:
-        out: list[Item] = []
-        for name in names:
-            got = _image(images, name)
-            out.append(got if isinstance(got, str) else (*got, images.digests[str(name)]))
-        return out
+        return [_image(images, name) for name in names]
 
 
 def _with_images(
