@@ -296,6 +296,9 @@ class RecordingWriter:
         self.counts: dict[str, int] = {}
         self._chunks: ChunkWriter | None = None  # write_many's batched path, where it works
         self._pending: list[tuple[str, int, Payload]] = []  # write_raw's, for the next batch
+        # The last look at the sources, once the file is on disk and before it is renamed into
+        # place: an import's watch run elsewhere meanwhile (its error abandons the file).
+        self.before_commit: Callable[[], None] | None = None
 
     def __enter__(self) -> RecordingWriter:
         ensure_folder(self.path.parent)
@@ -333,6 +336,8 @@ class RecordingWriter:
             self._writer.finish()
             self._file.sync()
             self._file.close()
+            if self.before_commit is not None:
+                self.before_commit()
         except BaseException:
             self._abandon()
             raise

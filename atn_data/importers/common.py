@@ -125,15 +125,16 @@ class SourceWatch:
         self._states = {p: _state(p) for p in paths}
         self._folders = {folder: _folder_states(folder) for folder in folders}
 
-    def check(self) -> None:
-        """ChangedSourceError naming the first source that changed since; None if none did."""
-        for path, (size, mtime_ns) in self._states.items():
+    def check(self, files: bool = True, folders: bool = True) -> None:
+        """ChangedSourceError naming the first source that changed since; None if none did.
+        `files`, `folders`: whether to look at the paths, at the folders' files."""
+        for path, (size, mtime_ns) in self._states.items() if files else ():
             try:
                 now = _state(path)
             except FileNotFoundError:
                 now = None
             _compare(path, (size, mtime_ns), now)
-        for folder, states in self._folders.items():
+        for folder, states in self._folders.items() if folders else ():
             if not states:
                 continue
             now_states = _folder_states(folder, names=states)

@@ -335,8 +335,11 @@ def import_donkey(
     tub = job.sources["tub"]
     result = ImportResult(job=job, output=out_path)
     watch = SourceWatch(watched_files(tub), folders=[tub / IMAGES])  # before anything is read
-    # the worker forked before this process starts threads (the tables' hash)
-    with ImageWorker(partial(_read_images, tub), slots=BATCHES_AHEAD + 1) as worker:
+    # the worker forked before this process starts threads (the tables' hash); its copy of the
+    # watch looks at the images last, while this process finishes the file
+    read = partial(_read_images, tub)
+    closing = partial(watch.check, files=False)
+    with ImageWorker(read, slots=BATCHES_AHEAD + 1, closing=closing) as worker:
         with watch.blamed(BadInputError, OSError, BrokenProcessPool):
             return _import(job, tub, out_path, options, progress, result, watch, worker)
 
@@ -379,6 +382,7 @@ def _import(job, tub, out_path, options, progress, result, watch, worker) -> Imp
             elif steer is None:
                 result.skipped["records without a user/angle"] += 1
             rows.add(t, data, fmt, steer, speed_mps=speed, throttle=throttle)
+        worker.close_soon()
         rows.flush()
         if not times:
             raise EmptyRecordingError(tub, f"no usable records ({_describe(result)})")
@@ -387,7 +391,10 @@ def _import(job, tub, out_path, options, progress, result, watch, worker) -> Imp
         sources = hashes.result()
         entry = folder_entry(tub / IMAGES, digests)
         sources += [entry] if entry else []
-        watch.check()  # the frames and the digests are of the files as they were at the start
+        # the frames and the digests are of the files as they were at the start: the tables
+        # looked at here, the images by the worker before the file is kept
+        watch.check(folders=False)
+        writer.before_commit = worker.closed
         prov = make_provenance(
             job,
             sources,

@@ -37,6 +37,7 @@ class Forked:
         self.memory: mmap.mmap | None = None
         self._conn: Connection | None = None
         self._process = None
+        self._stopped = False
 
     def __enter__(self) -> Forked:
         self.memory = mmap.mmap(-1, max(self._size, mmap.PAGESIZE))  # MAP_SHARED|MAP_ANONYMOUS
@@ -53,10 +54,7 @@ class Forked:
     def __exit__(self, *exc: object) -> None:
         if self._process is None:
             return
-        try:
-            self._conn.send(None)
-        except OSError:  # gone already
-            pass
+        self.stop()
         self._process.join(timeout=0 if exc[0] is not None else 10)
         if self._process.is_alive():
             self._process.terminate()
@@ -65,11 +63,29 @@ class Forked:
         self.memory.close()
         self._process = None
 
+    def stop(self) -> None:
+        """Tell the child to go once it has answered all it was sent (leaving the block joins
+        it): its exit then overlaps what this process still does."""
+        if self._stopped:
+            return
+        self._stopped = True
+        try:
+            self._conn.send(None)
+        except OSError:  # gone already
+            pass
+
     def send(self, request: object) -> None:
         try:
             self._conn.send(request)
         except (BrokenPipeError, ConnectionResetError):
             raise self._died() from None
+
+    def ready(self) -> bool:
+        """Whether an answer is waiting (or the child is gone: `answer` then says so)."""
+        try:
+            return self._conn.poll()
+        except OSError:
+            return True
 
     def answer(self) -> object:
         """The answer to the oldest request not yet answered."""

@@ -17,22 +17,34 @@ Item = tuple[bytes, str, str] | str
 Read = Callable[[list[object]], list[Item]]
 
 SLOT_BYTES = 8 * 1024 * 1024  # a batch's images; any past it come through the pipe
+OWN_AHEAD = 2  # batches read here, at most, while waiting for the worker's
 
 
 class ImageWorker:
     """`read(names)` of each batch submitted, run in a forked worker, the answers taken in the
-    order submitted; at most `slots` batches in flight. Where this platform cannot fork,
-    `read` runs here, when its answer is taken."""
+    order submitted; at most `slots` batches in flight. `closing` is the worker's last task
+    (`close_soon`, `closed`): the watch's look at the images after the last is read, while this
+    process finishes the file. Where this platform cannot fork, each runs here, when its
+    answer is taken."""
 
-    def __init__(self, read: Read, slots: int = 3, slot_bytes: int = SLOT_BYTES) -> None:
+    def __init__(
+        self,
+        read: Read,
+        slots: int = 3,
+        slot_bytes: int = SLOT_BYTES,
+        closing: Callable[[], None] | None = None,
+    ) -> None:
         self._read, self._slots, self._slot_bytes = read, slots, slot_bytes
+        self._closing = closing
         self._sent: deque[tuple[int, list[object]]] = deque()
         self._next_slot = 0
         self._forked: Forked | None = None
 
     def __enter__(self) -> ImageWorker:
         if can_fork():
-            handler = partial(_read_into, read=self._read, slot_bytes=self._slot_bytes)
+            handler = partial(
+                _serve, read=self._read, slot_bytes=self._slot_bytes, closing=self._closing
+            )
             forked = Forked(handler, self._slots * self._slot_bytes, "image worker")
             self._forked = forked.__enter__()
         return self
@@ -54,6 +66,30 @@ class ImageWorker:
         if self._forked is not None:
             self._forked.send((slot, names))
 
+    def ready(self) -> bool:
+        """Whether the oldest batch's answer is in (without a worker, it always is)."""
+        return self._forked is None or self._forked.ready()
+
+    def read_here(self, names: list[object]) -> list[Item]:
+        """`read(names)` in this process, as the worker would answer."""
+        return self._read(names)
+
+    def close_soon(self) -> None:
+        """Have the worker run `closing` once every batch's answer is taken."""
+        assert not self._sent
+        if self._forked is not None and self._closing is not None:
+            self._forked.send(_CLOSING)
+
+    def closed(self) -> None:
+        """`closing`'s end (its error raised here); the worker is then told to go."""
+        if self._closing is None:
+            return
+        if self._forked is None:
+            self._closing()
+            return
+        self._forked.answer()
+        self._forked.stop()
+
     def answer(self) -> list[Item]:
         """The answer to the oldest batch in flight, the images' bytes copied out of the shared
         memory; the worker's error raised here, its death a BrokenProcessPool."""
@@ -74,6 +110,16 @@ class ImageWorker:
         return out
 
 
+_CLOSING = "closing"  # the request to run `closing`
+
+
+def _serve(memory: mmap.mmap, asked, read: Read, slot_bytes: int, closing) -> object:
+    """In the worker: a batch's answer, or `closing`'s."""
+    if asked == _CLOSING:
+        return closing()
+    return _read_into(memory, asked, read, slot_bytes)
+
+
 def _read_into(memory: mmap.mmap, asked: tuple[int, list[object]], read: Read, slot_bytes: int):
     """In the worker: read a batch, lay its images one after another in its slot (one that
     does not fit is sent whole) and answer with their sizes in their place."""
@@ -91,14 +137,34 @@ def _read_into(memory: mmap.mmap, asked: tuple[int, list[object]], read: Read, s
     return sent
 
 
-def answered(worker: ImageWorker, batches: Iterator[tuple]) -> Iterator[tuple[list, list[Item]]]:
-    """Each (batch, names) with the worker's answer to its names, in order, the worker kept
-    busy ahead."""
-    pending: deque[list] = deque()
-    for batch, names in batches:
-        if worker.full:
-            yield pending.popleft(), worker.answer()
-        worker.submit(names)
-        pending.append(batch)
-    while pending:
-        yield pending.popleft(), worker.answer()
+def answered(
+    worker: ImageWorker, batches: Iterator[tuple], own: int = OWN_AHEAD
+) -> Iterator[tuple[list, list[Item]]]:
+    """Each (batch, names) with the answer to its names, in order, the worker kept busy ahead.
+    While the worker's oldest answer is not in yet, this process reads the next batches itself
+    (at most `own` ahead): whichever side is free reads, so neither waits on the other."""
+    pending: deque[tuple[list, list[Item] | None]] = deque()  # None: the worker's to answer
+    batches = iter(batches)
+    ours = 0  # batches in `pending` read here
+    done = False
+    while True:
+        while not done and not worker.full:
+            if (nxt := next(batches, None)) is None:
+                done = True
+                break
+            worker.submit(nxt[1])
+            pending.append((nxt[0], None))
+        if not pending:
+            return
+        batch, items = pending.popleft()
+        if items is None:
+            while not done and ours < own and not worker.ready():
+                if (nxt := next(batches, None)) is None:
+                    done = True
+                    break
+                pending.append((nxt[0], worker.read_here(nxt[1])))
+                ours += 1
+            items = worker.answer()
+        else:
+            ours -= 1
+        yield batch, items

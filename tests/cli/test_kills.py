@@ -173,8 +173,11 @@ def test_a_helper_killed_mid_import_is_one_line_and_no_output(tmp_path, run_cli,
     from tests.fixtures.donkey_tub import write_donkey_tub
 
     write_donkey_tub(tmp_path / "tub", records=300)
+    importer, read = os.getpid(), donkey._read_images
 
-    def killed(tub, names):
+    def killed(tub, names):  # the worker dies; the import reads on while it waits for it
+        if os.getpid() == importer:
+            return read(tub, names)
         os.kill(os.getpid(), signal.SIGKILL)
 
     monkeypatch.setattr(donkey, "_read_images", killed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -36,7 +37,7 @@ def test_answers_come_in_order_from_another_process():
     """Eight batches through three slots: each answer is the batch's own, read elsewhere,
     with images past a slot's room sent whole."""
     with ImageWorker(_read, slots=3, slot_bytes=1500) as worker:
-        got = list(answered(worker, iter(_batches(8))))
+        got = list(answered(worker, iter(_batches(8)), own=0))
     assert [batch for batch, _ in got] == [b for b, _ in _batches(8)]
     for batch, items in got:
         assert items[:-1] == [
@@ -45,6 +46,48 @@ def test_answers_come_in_order_from_another_process():
         assert items[-1] == f"not a number: {batch[-1]!r}"
         pids = {item[2].split(":")[0] for item in items[:-1]}
         assert len(pids) == 1 and pids != {str(os.getpid())}
+
+
+PARENT = os.getpid()
+
+
+def _slow_there(names):
+    """`_read`, slowly where it is not the test's own process."""
+    if os.getpid() != PARENT:
+        time.sleep(0.05)
+    return _read(names)
+
+
+def test_while_the_worker_is_slow_this_process_reads_batches_in_order():
+    with ImageWorker(_slow_there, slots=2) as worker:
+        got = list(answered(worker, iter(_batches(12)), own=2))
+    assert [batch for batch, _ in got] == [b for b, _ in _batches(12)]
+    for batch, items in got:  # the same answers, whichever process read them (the tags aside)
+        assert [i[:2] if isinstance(i, tuple) else i for i in items] == [
+            i[:2] if isinstance(i, tuple) else i for i in _read(batch)
+        ]
+    readers = [items[0][2].split(":")[0] for _, items in got]
+    assert str(PARENT) in readers and {r for r in readers if r != str(PARENT)}
+
+
+def _closing_here_or_there():
+    raise BadInputError("/tub/images", f"looked at in {os.getpid()}")
+
+
+def test_the_closing_task_runs_in_the_worker_and_its_error_is_raised_at_closed():
+    with ImageWorker(_read, closing=_closing_here_or_there) as worker:
+        list(answered(worker, iter(_batches(2))))
+        worker.close_soon()
+        with pytest.raises(BadInputError, match="looked at in") as info:
+            worker.closed()
+    assert f"in {PARENT}" not in str(info.value)
+
+
+def test_without_a_closing_task_closed_does_nothing():
+    with ImageWorker(_read) as worker:
+        list(answered(worker, iter(_batches(1))))
+        worker.close_soon()
+        worker.closed()
 
 
 def _refuse(names):
