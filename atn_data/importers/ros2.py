@@ -13,11 +13,13 @@ import math
 import struct
 from collections import Counter
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from atn_data.errors import (
+    AtnDataError,
     BadFieldError,
     BadInputError,
     EmptyRecordingError,
@@ -28,10 +30,11 @@ from atn_data.importers.common import (
     ImportJob,
     ImportOptions,
     ImportResult,
+    encode_bgr,
+    jpeg_decodes,
     make_provenance,
 )
-from atn_data.importers.decode_check import DecodeCheck
-from atn_data.importers.encode_ahead import EncodeAhead
+from atn_data.importers.ros2_ahead import ReadAhead
 from atn_data.importers.ros2_bag import (
     CheckedBag,
     bag_root,
@@ -176,12 +179,102 @@ class _Latest:
     value: float | None = None
 
 
-class _Run:
-    """One import's state: the writes (in order, raw frames encoded ahead: `EncodeAhead`), the
-    roles by topic, and what was kept or skipped."""
+@dataclass(frozen=True)
+class _Frame:
+    """A camera message made ready in the bag's reader (`_prepare`): its time, its camera's
+    frame_id, and its image: (bytes, format) to write, why it is skipped, or the error it
+    raises; `undecodable`: a front JPEG passed through that does not decode."""
 
-    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result, check) -> None:
-        self.bag, self.roles, self.writer, self.check = bag, roles, writer, check
+    t: int
+    frame_id: str
+    image: tuple[bytes, str] | str | AtnDataError
+    undecodable: bool = False
+
+
+def _split(frame: _Frame | AtnDataError) -> tuple[object, bytes | None]:
+    """A frame without its image's bytes, and the bytes (`ReadAhead` lays them apart)."""
+    if isinstance(frame, _Frame) and isinstance(frame.image, tuple):
+        data, fmt = frame.image
+        return _Frame(frame.t, frame.frame_id, (b"", fmt), frame.undecodable), data
+    return frame, None
+
+
+def _join(frame: _Frame, data: bytes) -> _Frame:
+    return _Frame(frame.t, frame.frame_id, (data, frame.image[1]), frame.undecodable)
+
+
+def _stamp(bag: CheckedBag, conn, msg, log_ns: int, options: ImportOptions) -> int:
+    try:
+        return stamp_ns(msg, log_ns, options.time_source)
+    except ValueError as exc:
+        where = f"{conn.topic} message at {log_ns} ns"
+        raise BadFieldError(bag.bag, printable(f"{where}: {exc}")) from exc
+
+
+def _prepare(
+    bag: CheckedBag, conn, log_ns: int, raw: bytes, topic: str, options: ImportOptions
+) -> _Frame | AtnDataError:
+    """A camera message of layout camera `topic` decoded, its image made what the recording
+    keeps (a JPEG passed through, anything else encoded), or the error it raises."""
+    try:
+        msg = bag.decode(conn, log_ns, raw)
+        t = _stamp(bag, conn, msg, log_ns, options)
+    except AtnDataError as exc:
+        return exc
+    frame_id = str(getattr(getattr(msg, "header", None), "frame_id", ""))
+    try:
+        image = _image(bag, topic, conn, t, msg, options)
+    except AtnDataError as exc:
+        return _Frame(t, frame_id, exc)
+    if isinstance(image, str):
+        return _Frame(t, frame_id, image)
+    data, fmt, passed = image
+    undecodable = passed and topic == CAMERA_FRONT and not jpeg_decodes(data)
+    return _Frame(t, frame_id, (data, fmt), undecodable)
+
+
+def _image(
+    bag: CheckedBag, topic: str, conn, t: int, msg, options: ImportOptions
+) -> tuple[bytes, str, bool] | str:
+    """A camera message's image as the recording keeps it, and whether it passed through
+    untouched; or why the frame is skipped."""
+    if conn.msgtype == COMPRESSED_IMAGE:
+        data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+        if data.startswith(b"\xff\xd8"):  # JPEG: passed through untouched
+            return data, "jpeg", True
+        if not data.startswith(b"\x89PNG"):
+            return f"{topic} images that are neither JPEG nor PNG"
+        if len(data) > MAX_IMAGE_BYTES or png_pixels(data) > MAX_PIXELS:
+            raise BadFieldError(
+                bag.bag,
+                printable(f"{conn.topic} PNG at {t} ns declares more than {MAX_PIXELS} px"),
+            )
+        bgr = decode_quietly(data)
+        if bgr is None:
+            return f"{topic} PNG images that do not decode"
+    else:
+        bgr = raw_image(msg, bag.bag, conn.topic, t)
+        if bgr is None:
+            return f"raw {topic} images of an encoding not read ({printable(msg.encoding, 40)})"
+    return encode_bgr(bgr, options), options.image_format, False
+
+
+def _events(bag: CheckedBag, conns: list, cameras: dict[str, str], options: ImportOptions):
+    """In the bag's reader: (connection index, log time, raw message, or a camera's `_Frame`)
+    of each message of `conns`, in log-time order."""
+    index = {c.id: i for i, c in enumerate(conns)}
+    for conn, log_ns, raw in bag.messages(conns):
+        topic = cameras.get(conn.topic)
+        item = raw if topic is None else _prepare(bag, conn, log_ns, raw, topic, options)
+        yield index[conn.id], log_ns, item
+
+
+class _Run:
+    """One import's state: the writes, in the bag's order; the roles by topic; what was kept
+    or skipped."""
+
+    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result) -> None:
+        self.bag, self.roles, self.writer = bag, roles, writer
         self.options, self.result = options, result
         self.camera_of = {topic: slot for slot, topic in roles.cameras.items()}
         self.signals_of: dict[str, list[tuple[str, Signal]]] = {}
@@ -198,32 +291,59 @@ class _Run:
         self.backwards: Counter = Counter()  # topic -> messages whose time did not increase
         self.frame_ids: dict[str, str] = {}  # camera topic -> the frame_id of its first frame
         self.steer_span: tuple[int, int] | None = None  # earliest and latest steering times
+        self.undecodable = 0  # front JPEGs passed through that do not decode
 
     def topics(self) -> set[str]:
         return {*self.camera_of, *self.signals_of}
 
-    def message(self, conn, log_ns: int, raw: bytes) -> None:
-        msg = self.bag.decode(conn, log_ns, raw)
-        try:
-            t = stamp_ns(msg, log_ns, self.options.time_source)
-        except ValueError as exc:
-            where = f"{conn.topic} message at {log_ns} ns"
-            raise BadFieldError(self.bag.bag, printable(f"{where}: {exc}")) from exc
-        self.counts[conn.topic] += 1
-        last = self.last_t.get(conn.topic)
+    def cameras(self) -> dict[str, str]:
+        """Camera topic -> the layout camera it is written as."""
+        return {topic: LAYOUT_CAMERAS[slot] for topic, slot in self.camera_of.items()}
+
+    def message(self, conn, log_ns: int, item: bytes | _Frame | AtnDataError) -> None:
+        """One message: a camera's as `_prepare` made it, any other raw."""
+        if conn.topic in self.camera_of:
+            self._frame(conn, item)
+        else:
+            self._signal(conn, log_ns, item)
+
+    def _kept(self, topic: str, t: int) -> bool:
+        """Counts a message of `topic` at `t`; False (counted as skipped) when its time does
+        not increase."""
+        self.counts[topic] += 1
+        last = self.last_t.get(topic)
         if last is not None and t <= last:
-            self.backwards[conn.topic] += 1
+            self.backwards[topic] += 1
             self.result.skipped[
-                f"{printable(conn.topic)} messages whose {self.options.time_source} time "
+                f"{printable(topic)} messages whose {self.options.time_source} time "
                 "does not increase"
             ] += 1
+            return False
+        self.last_t[topic] = t
+        return True
+
+    def _frame(self, conn, frame: _Frame | AtnDataError) -> None:
+        if isinstance(frame, AtnDataError):
+            raise frame
+        if not self._kept(conn.topic, frame.t):
             return
-        self.last_t[conn.topic] = t
-        slot = self.camera_of.get(conn.topic)
-        if slot is not None:
-            self._one_camera(conn, msg)
-            if self._image(LAYOUT_CAMERAS[slot], conn, t, msg) and slot == "front":
-                self.front_times.append(t)
+        self._one_camera(conn, frame.frame_id)
+        image = frame.image
+        if isinstance(image, AtnDataError):
+            raise image
+        if isinstance(image, str):
+            self.result.skipped[image] += 1
+            return
+        slot = self.camera_of[conn.topic]
+        self.writer.image(LAYOUT_CAMERAS[slot], frame.t, *image)
+        self.undecodable += frame.undecodable
+        if slot == "front":
+            self.front_times.append(frame.t)
+
+    def _signal(self, conn, log_ns: int, raw: bytes) -> None:
+        msg = self.bag.decode(conn, log_ns, raw)
+        t = _stamp(self.bag, conn, msg, log_ns, self.options)
+        if not self._kept(conn.topic, t):
             return
         for name, sig in self.signals_of.get(conn.topic, ()):
             try:
@@ -255,9 +375,8 @@ class _Run:
                 yaw_rate_dps=fresh["yaw_rate"],
             )  # fmt: skip
 
-    def _one_camera(self, conn, msg) -> None:
+    def _one_camera(self, conn, fid: str) -> None:
         """A camera topic's frames all come from one camera (one `header.frame_id`)."""
-        fid = str(getattr(getattr(msg, "header", None), "frame_id", ""))
         first = self.frame_ids.setdefault(conn.topic, fid)
         if fid != first:
             raise BadFieldError(
@@ -291,41 +410,12 @@ class _Run:
                     f"do not overlap: their clocks differ{hint}",
                 )
 
-    def _image(self, topic: str, conn, t: int, msg) -> bool:
-        if conn.msgtype == COMPRESSED_IMAGE:
-            data = np.asarray(msg.data, dtype=np.uint8).tobytes()
-            if data.startswith(b"\xff\xd8"):  # JPEG: passed through untouched
-                if topic == CAMERA_FRONT:
-                    self.check.submit(data)
-                self.writer.image(topic, t, data, "jpeg")
-                return True
-            if not data.startswith(b"\x89PNG"):
-                self.result.skipped[f"{topic} images that are neither JPEG nor PNG"] += 1
-                return False
-            if len(data) > MAX_IMAGE_BYTES or png_pixels(data) > MAX_PIXELS:
-                raise BadFieldError(
-                    self.bag.bag,
-                    printable(f"{conn.topic} PNG at {t} ns declares more than {MAX_PIXELS} px"),
-                )
-            bgr = decode_quietly(data)
-            if bgr is None:
-                self.result.skipped[f"{topic} PNG images that do not decode"] += 1
-                return False
-        else:
-            bgr = raw_image(msg, self.bag.bag, conn.topic, t)
-            if bgr is None:
-                self.result.skipped[
-                    f"raw {topic} images of an encoding not read ({printable(msg.encoding, 40)})"
-                ] += 1
-                return False
-        self.writer.raw_image(topic, t, bgr, self.options.image_format)  # encoded ahead
-        return True
-
 
 def import_ros2(
     job: ImportJob, out_path: Path, options: ImportOptions, progress: Advance | None = None
 ) -> ImportResult:
-    """Import one bag into `out_path` (atomically), one message at a time in log-time order."""
+    """Import one bag into `out_path` (atomically), one message at a time in log-time order,
+    read and its frames made ready a few batches ahead in another process (`ReadAhead`)."""
     from atn_data.layout import RecordingWriter
 
     bag_path = job.sources["bag"]
@@ -336,15 +426,16 @@ def import_ros2(
         bag.check_one_type({*roles.cameras.values(), *(s.topic for s in roles.signals.values())})
         total = sum(bag.counts.values())
         read = 0
-        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
-            with EncodeAhead(writer, options) as ahead:
-                # the decode check forked before the hash's thread starts; the encoder (only
-                # for large raw frames) forks at its first frame, from this thread
+        with RecordingWriter(out_path, direct=True) as writer:
+            run = _Run(bag, roles, writer, options, result)
+            conns = bag.connections(run.topics())
+            events = partial(_events, bag, conns, run.cameras(), options)
+            # the reader forked before the hash's thread starts; from then on only it reads
+            with ReadAhead(events, _split, _join) as ahead:
                 files = bag.files
                 hashes = BackgroundHash(files, entries=lambda: source_entries(bag_path, files))
-                run = _Run(bag, roles, ahead, options, result, check)
-                for conn, log_ns, raw in bag.messages(run.topics()):
-                    run.message(conn, log_ns, raw)
+                for index, log_ns, item in ahead:
+                    run.message(conns[index], log_ns, item)
                     read += 1
                     if progress:
                         progress(1)
@@ -357,7 +448,7 @@ def import_ros2(
                     f"{printable(front)}{'; skipped ' + why if why else ''})",
                 )
             run.check_times(front)
-            result.undecodable += check.undecodable()
+            result.undecodable += run.undecodable
             prov = _provenance(job, options, hashes.result(), bag, run)
             writer.add_provenance(prov)
             result.messages = sum(writer.counts.values())

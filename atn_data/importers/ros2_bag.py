@@ -152,11 +152,17 @@ class CheckedBag:
                     ),
                 )
 
-    def messages(self, topics: set[str]) -> Iterator[tuple[object, int, bytes]]:
-        """(connection, log time, raw message) of `topics`, in log-time order; a log time
-        that is no integer of nanoseconds since the epoch (a damaged storage) is refused."""
+    def connections(self, topics: set[str]) -> list:
+        """The bag's connections of `topics`, in the bag's order."""
         with self.guard("damaged ROS 2 bag"):
-            conns = [c for c in self.reader.connections if c.topic in topics]
+            return [c for c in self.reader.connections if c.topic in topics]
+
+    def messages(self, topics: set[str] | list) -> Iterator[tuple[object, int, bytes]]:
+        """(connection, log time, raw message) of `topics` (or of the connections listed),
+        in log-time order; a log time that is no integer of nanoseconds since the epoch (a
+        damaged storage) is refused."""
+        conns = topics if isinstance(topics, list) else self.connections(topics)
+        with self.guard("damaged ROS 2 bag"):
             it = self.reader.messages(connections=conns) if conns else iter(())
         while True:
             try:

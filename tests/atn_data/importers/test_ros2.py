@@ -646,3 +646,18 @@ def test_front_jpegs_that_do_not_decode_pass_through_counted(tmp_path, monkeypat
     assert res.undecodable == 3 and res.frames == len(written.front)
     front = [m.value.data for m in _messages(res.output, CAMERA_FRONT)]
     assert front == [data for _t, data in sorted(written.front)]
+
+
+@pytest.mark.parametrize("kind", ["mcap", "sqlite3"])
+def test_read_in_another_process_or_here_the_recording_is_the_same_bytes(
+    bags, tmp_path, monkeypatch, kind
+):
+    """The bag's reader runs forked where it can; where it cannot, the same messages are read
+    and their frames made here: the two recordings are one file, byte for byte."""
+    from atn_data.importers import ros2_ahead
+
+    forked = _import(bags[kind].path, tmp_path / "forked")
+    monkeypatch.setattr(ros2_ahead, "can_fork", lambda: False)
+    here = _import(bags[kind].path, tmp_path / "here")
+    assert forked.frames == here.frames > 0
+    assert forked.output.read_bytes() == here.output.read_bytes()
