@@ -31,10 +31,10 @@ from atn_data.importers.common import (
     ImportOptions,
     ImportResult,
     encode_bgr,
-    jpeg_decodes,
     make_provenance,
 )
-from atn_data.importers.ros2_ahead import ReadAhead
+from atn_data.importers.decode_check import DecodeCheck
+from atn_data.importers.read_ahead import Frame, ReadAhead
 from atn_data.importers.ros2_bag import (
     CheckedBag,
     bag_root,
@@ -179,30 +179,6 @@ class _Latest:
     value: float | None = None
 
 
-@dataclass(frozen=True)
-class _Frame:
-    """A camera message made ready in the bag's reader (`_prepare`): its time, its camera's
-    frame_id, and its image: (bytes, format) to write, why it is skipped, or the error it
-    raises; `undecodable`: a front JPEG passed through that does not decode."""
-
-    t: int
-    frame_id: str
-    image: tuple[bytes, str] | str | AtnDataError
-    undecodable: bool = False
-
-
-def _split(frame: _Frame | AtnDataError) -> tuple[object, bytes | None]:
-    """A frame without its image's bytes, and the bytes (`ReadAhead` lays them apart)."""
-    if isinstance(frame, _Frame) and isinstance(frame.image, tuple):
-        data, fmt = frame.image
-        return _Frame(frame.t, frame.frame_id, (b"", fmt), frame.undecodable), data
-    return frame, None
-
-
-def _join(frame: _Frame, data: bytes) -> _Frame:
-    return _Frame(frame.t, frame.frame_id, (data, frame.image[1]), frame.undecodable)
-
-
 def _stamp(bag: CheckedBag, conn, msg, log_ns: int, options: ImportOptions) -> int:
     try:
         return stamp_ns(msg, log_ns, options.time_source)
@@ -213,7 +189,7 @@ def _stamp(bag: CheckedBag, conn, msg, log_ns: int, options: ImportOptions) -> i
 
 def _prepare(
     bag: CheckedBag, conn, log_ns: int, raw: bytes, topic: str, options: ImportOptions
-) -> _Frame | AtnDataError:
+) -> Frame | AtnDataError:
     """A camera message of layout camera `topic` decoded, its image made what the recording
     keeps (a JPEG passed through, anything else encoded), or the error it raises."""
     try:
@@ -225,12 +201,11 @@ def _prepare(
     try:
         image = _image(bag, topic, conn, t, msg, options)
     except AtnDataError as exc:
-        return _Frame(t, frame_id, exc)
+        return Frame(t, exc, frame_id=frame_id)
     if isinstance(image, str):
-        return _Frame(t, frame_id, image)
+        return Frame(t, image, frame_id=frame_id)
     data, fmt, passed = image
-    undecodable = passed and topic == CAMERA_FRONT and not jpeg_decodes(data)
-    return _Frame(t, frame_id, (data, fmt), undecodable)
+    return Frame(t, (data, fmt), passed, frame_id)
 
 
 def _image(
@@ -260,7 +235,7 @@ def _image(
 
 
 def _events(bag: CheckedBag, conns: list, cameras: dict[str, str], options: ImportOptions):
-    """In the bag's reader: (connection index, log time, raw message, or a camera's `_Frame`)
+    """In the bag's reader: (connection index, log time, raw message, or a camera's `Frame`)
     of each message of `conns`, in log-time order."""
     index = {c.id: i for i, c in enumerate(conns)}
     for conn, log_ns, raw in bag.messages(conns):
@@ -273,8 +248,8 @@ class _Run:
     """One import's state: the writes, in the bag's order; the roles by topic; what was kept
     or skipped."""
 
-    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result) -> None:
-        self.bag, self.roles, self.writer = bag, roles, writer
+    def __init__(self, bag: CheckedBag, roles: Roles, writer, options, result, check) -> None:
+        self.bag, self.roles, self.writer, self.check = bag, roles, writer, check
         self.options, self.result = options, result
         self.camera_of = {topic: slot for slot, topic in roles.cameras.items()}
         self.signals_of: dict[str, list[tuple[str, Signal]]] = {}
@@ -291,7 +266,6 @@ class _Run:
         self.backwards: Counter = Counter()  # topic -> messages whose time did not increase
         self.frame_ids: dict[str, str] = {}  # camera topic -> the frame_id of its first frame
         self.steer_span: tuple[int, int] | None = None  # earliest and latest steering times
-        self.undecodable = 0  # front JPEGs passed through that do not decode
 
     def topics(self) -> set[str]:
         return {*self.camera_of, *self.signals_of}
@@ -300,7 +274,7 @@ class _Run:
         """Camera topic -> the layout camera it is written as."""
         return {topic: LAYOUT_CAMERAS[slot] for topic, slot in self.camera_of.items()}
 
-    def message(self, conn, log_ns: int, item: bytes | _Frame | AtnDataError) -> None:
+    def message(self, conn, log_ns: int, item: bytes | Frame | AtnDataError) -> None:
         """One message: a camera's as `_prepare` made it, any other raw."""
         if conn.topic in self.camera_of:
             self._frame(conn, item)
@@ -322,7 +296,7 @@ class _Run:
         self.last_t[topic] = t
         return True
 
-    def _frame(self, conn, frame: _Frame | AtnDataError) -> None:
+    def _frame(self, conn, frame: Frame | AtnDataError) -> None:
         if isinstance(frame, AtnDataError):
             raise frame
         if not self._kept(conn.topic, frame.t):
@@ -335,8 +309,9 @@ class _Run:
             self.result.skipped[image] += 1
             return
         slot = self.camera_of[conn.topic]
+        if slot == "front" and frame.passed:
+            self.check.submit(image[0])
         self.writer.image(LAYOUT_CAMERAS[slot], frame.t, *image)
-        self.undecodable += frame.undecodable
         if slot == "front":
             self.front_times.append(frame.t)
 
@@ -426,12 +401,12 @@ def import_ros2(
         bag.check_one_type({*roles.cameras.values(), *(s.topic for s in roles.signals.values())})
         total = sum(bag.counts.values())
         read = 0
-        with RecordingWriter(out_path, direct=True) as writer:
-            run = _Run(bag, roles, writer, options, result)
+        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
+            run = _Run(bag, roles, writer, options, result, check)
             conns = bag.connections(run.topics())
             events = partial(_events, bag, conns, run.cameras(), options)
             # the reader forked before the hash's thread starts; from then on only it reads
-            with ReadAhead(events, _split, _join) as ahead:
+            with ReadAhead(events) as ahead:
                 files = bag.files
                 hashes = BackgroundHash(files, entries=lambda: source_entries(bag_path, files))
                 for index, log_ns, item in ahead:
@@ -448,7 +423,7 @@ def import_ros2(
                     f"{printable(front)}{'; skipped ' + why if why else ''})",
                 )
             run.check_times(front)
-            result.undecodable += run.undecodable
+            result.undecodable += check.undecodable()
             prov = _provenance(job, options, hashes.result(), bag, run)
             writer.add_provenance(prov)
             result.messages = sum(writer.counts.values())

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from atn_data.errors import (
+    AtnDataError,
     BadFieldError,
     BadInputError,
     EmptyRecordingError,
@@ -45,6 +46,7 @@ from atn_data.importers.common import (
     source_file_entry,
 )
 from atn_data.importers.decode_check import DecodeCheck
+from atn_data.importers.read_ahead import Frame, ReadAhead
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
 from atn_data.progress import Advance
 from schemas.constants import LINCOLN_MKZ_STEER_RATIO
@@ -306,31 +308,40 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
         counts: Counter = Counter()
         front_times: list[int] = []
         imu = _Imu()
+        topics = {topic: cameras[cam] for topic, cam in by_topic.items()}
+        events = partial(_events, reader, wanted, topics, options)
         with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
-            hashes = BackgroundHash([bag])  # its thread started after the check's fork
-            for conn, bag_ns, raw in reader.messages(wanted):
-                if progress:
-                    progress(1)
-                msg = reader.deserialize(raw, conn, bag_ns)
-                counts[conn.topic] += 1
-                try:
-                    t = _stamp_ns(msg, bag_ns)
-                    if conn.topic in by_topic:
-                        topic = cameras[by_topic[conn.topic]]
-                        if _write_image(writer, topic, t, msg, options, result, check) and (
-                            topic == CAMERA_FRONT
-                        ):
-                            front_times.append(t)
-                    elif conn.topic == IMU:
-                        imu = _Imu(t, _finite(msg.linear_acceleration.x), _yaw_dps(msg))
-                    else:
-                        _write_steering(writer, t, msg, imu, result)
-                except (AttributeError, TypeError, ValueError) as exc:  # a definition of its own
-                    why = (
-                        f"{conn.topic} ({conn.msgtype}) message at {bag_ns} ns: not the fields "
-                        f"its role reads ({_short(exc)})"
-                    )
-                    raise BadFieldError(bag, why) from exc
+            # the reader forked before the hash's thread starts; from then on only it reads
+            with ReadAhead(events) as ahead:
+                hashes = BackgroundHash([bag])
+                for index, bag_ns, item in ahead:
+                    if progress:
+                        progress(1)
+                    conn = wanted[index]
+                    topic = topics.get(conn.topic)
+                    if topic is not None:
+                        if isinstance(item, AtnDataError):
+                            raise item
+                        counts[conn.topic] += 1
+                        if isinstance(item.image, str):
+                            result.skipped[item.image] += 1
+                            continue
+                        if topic == CAMERA_FRONT:
+                            if item.passed:
+                                check.submit(item.image[0])
+                            front_times.append(item.t)
+                        writer.image(topic, item.t, *item.image)
+                        continue
+                    msg = reader.deserialize(item, conn, bag_ns)
+                    counts[conn.topic] += 1
+                    try:
+                        t = _stamp_ns(msg, bag_ns)
+                        if conn.topic == IMU:
+                            imu = _Imu(t, _finite(msg.linear_acceleration.x), _yaw_dps(msg))
+                        else:
+                            _write_steering(writer, t, msg, imu, result)
+                    except (AttributeError, TypeError, ValueError) as exc:
+                        raise _not_its_fields(bag, conn, bag_ns, exc) from exc
             if not front_times:
                 raise EmptyRecordingError(bag, "no front camera frame could be read")
             result.undecodable += check.undecodable()
@@ -340,6 +351,42 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
     result.frames = len(front_times)
     result.skipped = +result.skipped
     return result
+
+
+def _not_its_fields(bag: Path, conn, bag_ns: int, exc: Exception) -> BadFieldError:
+    """A message of a definition of its own, without the fields its role reads."""
+    why = (
+        f"{conn.topic} ({conn.msgtype}) message at {bag_ns} ns: not the fields "
+        f"its role reads ({_short(exc)})"
+    )
+    return BadFieldError(bag, why)
+
+
+def _events(reader: CheckedBag, wanted: list, topics: dict[str, str], options: ImportOptions):
+    """In the bag's reader: (connection index, bag time, raw message, or a camera's `Frame`)
+    of each message of `wanted`, in bag order."""
+    index = {c.id: i for i, c in enumerate(wanted)}
+    for conn, bag_ns, raw in reader.messages(wanted):
+        topic = topics.get(conn.topic)
+        item = raw if topic is None else _frame(reader, conn, bag_ns, raw, topic, options)
+        yield index[conn.id], bag_ns, item
+
+
+def _frame(reader, conn, bag_ns: int, raw: bytes, topic: str, options) -> Frame | AtnDataError:
+    """A camera message as the recording keeps it, or its error."""
+    try:
+        msg = reader.deserialize(raw, conn, bag_ns)
+    except AtnDataError as exc:
+        return exc
+    try:
+        t = _stamp_ns(msg, bag_ns)
+        image = _image(topic, msg, options)
+    except (AttributeError, TypeError, ValueError) as exc:  # a definition of its own
+        return _not_its_fields(reader.path, conn, bag_ns, exc)
+    if isinstance(image, str):
+        return Frame(t, image)
+    data, fmt, passed = image
+    return Frame(t, (data, fmt), passed)
 
 
 def _role_types(topic: str) -> tuple[str, ...]:
@@ -388,26 +435,20 @@ def _yaw_dps(msg: object) -> float | None:
     return None if z is None else -math.degrees(z)
 
 
-def _write_image(writer, topic, t, msg, options, result, check: DecodeCheck) -> bool:
+def _image(topic: str, msg, options: ImportOptions) -> tuple[bytes, str, bool] | str:
+    """A camera message's image as the recording keeps it, and whether it passed through
+    untouched; or why the frame is skipped."""
     if hasattr(msg, "format"):  # sensor_msgs/CompressedImage: passed through untouched
         data = np.asarray(msg.data, dtype=np.uint8).tobytes()
         if data.startswith(b"\x89PNG"):
-            fmt = "png"
-        elif data.startswith(b"\xff\xd8"):
-            fmt = "jpeg"
-        else:
-            result.skipped[f"{topic} images that are neither JPEG nor PNG"] += 1
-            return False
-        if topic == CAMERA_FRONT:
-            check.submit(data)
-        writer.image(topic, t, data, fmt)
-        return True
+            return data, "png", True
+        if data.startswith(b"\xff\xd8"):
+            return data, "jpeg", True
+        return f"{topic} images that are neither JPEG nor PNG"
     bgr = raw_to_bgr(msg)
     if bgr is None:
-        result.skipped[f"raw {topic} images of an encoding not read ({msg.encoding})"] += 1
-        return False
-    writer.image(topic, t, encode_bgr(bgr, options), options.image_format)
-    return True
+        return f"raw {topic} images of an encoding not read ({msg.encoding})"
+    return encode_bgr(bgr, options), options.image_format, False
 
 
 def _write_steering(writer, t, msg, imu: _Imu, result: ImportResult) -> None:

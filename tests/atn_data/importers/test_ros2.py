@@ -654,10 +654,10 @@ def test_read_in_another_process_or_here_the_recording_is_the_same_bytes(
 ):
     """The bag's reader runs forked where it can; where it cannot, the same messages are read
     and their frames made here: the two recordings are one file, byte for byte."""
-    from atn_data.importers import ros2_ahead
+    from atn_data.importers import read_ahead
 
     forked = _import(bags[kind].path, tmp_path / "forked")
-    monkeypatch.setattr(ros2_ahead, "can_fork", lambda: False)
+    monkeypatch.setattr(read_ahead, "can_fork", lambda: False)
     here = _import(bags[kind].path, tmp_path / "here")
     assert forked.frames == here.frames > 0
     assert forked.output.read_bytes() == here.output.read_bytes()

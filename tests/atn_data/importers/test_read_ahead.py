@@ -9,8 +9,8 @@ from concurrent.futures.process import BrokenProcessPool
 import pytest
 
 from atn_data.errors import BadFieldError
-from atn_data.importers import ros2_ahead
-from atn_data.importers.ros2_ahead import ReadAhead
+from atn_data.importers import read_ahead
+from atn_data.importers.read_ahead import ReadAhead
 
 PARENT = os.getpid()
 
@@ -48,7 +48,7 @@ def _bare(events: list) -> list:
 def test_events_come_in_order_from_the_reader_with_their_bytes(monkeypatch):
     """Small slots and batches: events past a slot's room wait for the next slot, one larger
     than a slot comes through the pipe whole."""
-    monkeypatch.setattr(ros2_ahead, "BATCH", 16)
+    monkeypatch.setattr(read_ahead, "BATCH", 16)
     with ReadAhead(lambda: _events(200), _split, _join, slots=2, slot_bytes=4096) as ahead:
         got = list(ahead)
     assert _bare(got) == _expected(200)
@@ -57,7 +57,7 @@ def test_events_come_in_order_from_the_reader_with_their_bytes(monkeypatch):
 
 
 def test_the_readers_error_comes_after_the_events_before_it(monkeypatch):
-    monkeypatch.setattr(ros2_ahead, "BATCH", 16)
+    monkeypatch.setattr(read_ahead, "BATCH", 16)
     got = []
     with ReadAhead(lambda: _events(100, fail_at=41), _split, _join, slots=2) as ahead:
         with pytest.raises(BadFieldError, match="damaged at message 41"):
@@ -67,7 +67,7 @@ def test_the_readers_error_comes_after_the_events_before_it(monkeypatch):
 
 
 def test_without_fork_the_same_events_are_made_here(monkeypatch):
-    monkeypatch.setattr(ros2_ahead, "can_fork", lambda: False)
+    monkeypatch.setattr(read_ahead, "can_fork", lambda: False)
     with ReadAhead(lambda: _events(60), _split, _join) as ahead:
         got = list(ahead)
     assert _bare(got) == _expected(60)

@@ -1,9 +1,9 @@
-"""A ROS 2 bag read in a forked process on the other core (`atn_data.importers.forked`: why a
-process, not a thread): its messages in log-time order, each camera frame decoded, checked and
-encoded there (the heaviest part of the import), the other messages passed on raw for the
-import to decode, format and write. They come back in batches, a few ahead of the import,
-their bytes through memory shared with it. Where this platform cannot fork, the same items are
-made here, one message at a time.
+"""A bag read in a forked process on the other core (`atn_data.importers.forked`: why a
+process, not a thread): its messages in order, each camera frame decoded, checked and (where
+raw) encoded there, the heaviest part of an import; the other messages passed on raw for the
+import to decode, format and write. They come back in batches, a few ahead of the import, their
+bytes through memory shared with it. Where this platform cannot fork, the same items are made
+here, one message at a time. The ROS 2 and the Udacity bag imports read this way.
 """
 
 from __future__ import annotations
@@ -11,13 +11,15 @@ from __future__ import annotations
 import mmap
 from collections import deque
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from functools import partial
 
+from atn_data.errors import AtnDataError
 from atn_data.importers.forked import Forked, can_fork
 
-# What `events()` yields: (connection index, log time, item). An item is the raw message
-# (bytes), or what `prepare` made of a camera message: any object that pickles, its bytes (if
-# any) given by `split` and put back by `join`.
+# What `events()` yields: (connection index, time, item). An item is the raw message (bytes),
+# or what the reader made of a camera message (a `Frame`, or any object that pickles): its
+# bytes, if any, taken apart by `split` and put back by `join`.
 Event = tuple[int, int, object]
 Split = Callable[[object], tuple[object, bytes | None]]
 Join = Callable[[object, bytes], object]
@@ -26,6 +28,32 @@ SLOTS = 3  # batches in flight: SLOTS x SLOT_BYTES of shared memory
 SLOT_BYTES = 8 * 1024 * 1024  # a batch's bytes (frames of ~5-500 KB, messages of ~100 B)
 BATCH = 512  # messages a batch holds at most: a few frames' worth of a drive's topics
 _INLINE = -1  # a size that says the bytes came in the header (too large for the slot)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A camera message made ready in the reader: its time; its image, (bytes, format) to
+    write, why the frame is skipped, or the error it raises; whether the image passed through
+    untouched (the import checks that it decodes); its camera's `frame_id`, where the format
+    has one."""
+
+    t: int
+    image: tuple[bytes, str] | str | AtnDataError
+    passed: bool = False
+    frame_id: str = ""
+
+
+def split(item: object) -> tuple[object, bytes | None]:
+    """A frame without its image's bytes, and the bytes (laid in the shared memory apart)."""
+    if isinstance(item, Frame) and isinstance(item.image, tuple):
+        data, fmt = item.image
+        return Frame(item.t, (b"", fmt), item.passed, item.frame_id), data
+    return item, None
+
+
+def join(item: Frame, data: bytes) -> Frame:
+    """`split`'s frame with its bytes back."""
+    return Frame(item.t, (data, item.image[1]), item.passed, item.frame_id)
 
 
 class ReadAhead:
@@ -37,8 +65,8 @@ class ReadAhead:
     def __init__(
         self,
         events: Callable[[], Iterator[Event]],
-        split: Split,
-        join: Join,
+        split: Split = split,
+        join: Join = join,
         slots: int = SLOTS,
         slot_bytes: int = SLOT_BYTES,
     ) -> None:
