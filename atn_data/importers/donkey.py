@@ -45,6 +45,7 @@ from atn_data.frame_rows import FrameRows
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
     MAX_TABLE_BYTES,
+    MAX_TIME_NS,
     BackgroundHash,
     ImportJob,
     ImportOptions,
@@ -211,6 +212,10 @@ def _number(rec: _Record, key: str | None, scale: float = 1.0) -> float | None:
     """A record's number times `scale`; None when absent, not a number, NaN or infinite (as
     DonkeyCar writes a missing reading). A number no float holds is one BadFieldError."""
     value = rec.fields.get(key) if key else None
+    if type(value) is float and value - value == 0.0:  # finite: most readings, quickly
+        number = value * scale
+        if number - number == 0.0:
+            return number
     if isinstance(value, bool) or not isinstance(value, int | float):
         return None
     try:
@@ -230,7 +235,10 @@ def _time_ns(rec: _Record) -> int | None:
         return None
     if isinstance(t_ms, float) and math.isinf(t_ms):
         raise BadFieldError(rec.catalog, f"{rec.where}: `_timestamp_ms` is infinite")
-    return check_time_ns(int(t_ms) * 1_000_000, rec.catalog, f"{rec.where} `_timestamp_ms`")
+    t_ns = int(t_ms) * 1_000_000
+    if 0 <= t_ns <= MAX_TIME_NS:  # the record named only where it is not (one f-string less)
+        return t_ns
+    return check_time_ns(t_ns, rec.catalog, f"{rec.where} `_timestamp_ms`")
 
 
 class _Images:
