@@ -149,7 +149,8 @@ def _fill(
             if event is None:
                 return headers, True, None
             index, log_ns, item = event
-            bare, data = (None, item) if isinstance(item, bytes) else split(item)
+            raw = isinstance(item, bytes | bytearray | memoryview)
+            bare, data = (None, item) if raw else split(item)
             if data is None:
                 headers.append((index, log_ns, _INLINE, item))
             elif len(data) > slot_bytes:

@@ -83,3 +83,15 @@ def test_a_reader_that_dies_is_a_broken_pool_naming_its_exit_code():
     with ReadAhead(_dies, _split, _join) as ahead:
         with pytest.raises(BrokenProcessPool, match=r"bag reader process died \(exit code 4\)"):
             list(ahead)
+
+
+def _views():
+    for i in range(5):
+        yield 0, i, memoryview(bytes([i]) * (100 + i))
+
+
+def test_raw_messages_given_as_views_come_back_as_their_bytes():
+    with ReadAhead(_views) as ahead:
+        got = list(ahead)
+    assert got == [(0, i, bytes([i]) * (100 + i)) for i in range(5)]
+    assert all(type(item) is bytes for _, _, item in got)
