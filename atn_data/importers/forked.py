@@ -60,7 +60,10 @@ class Forked:
             self._process.terminate()
             self._process.join()
         self._conn.close()
-        self.memory.close()
+        try:
+            self.memory.close()
+        except BufferError:  # a view of it still held where an error (Ctrl-C) cut a read short:
+            pass  # freed with the view, and the error that left the block is the one to show
         self._process = None
 
     def stop(self) -> None:

@@ -99,14 +99,16 @@ class ImageWorker:
         sent = self._forked.answer()
         view, pos = memoryview(self._forked.memory), slot * self._slot_bytes
         out: list[Item] = []
-        for item in sent:
-            if isinstance(item, tuple) and isinstance(item[0], int):
-                size = item[0]
-                out.append((bytes(view[pos : pos + size]), *item[1:]))
-                pos += size
-            else:
-                out.append(item)
-        view.release()
+        try:
+            for item in sent:
+                if isinstance(item, tuple) and isinstance(item[0], int):
+                    size = item[0]
+                    out.append((bytes(view[pos : pos + size]), *item[1:]))
+                    pos += size
+                else:
+                    out.append(item)
+        finally:
+            view.release()
         return out
 
 

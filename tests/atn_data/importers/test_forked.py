@@ -89,3 +89,14 @@ def test_an_error_that_does_not_pickle_comes_back_as_its_text():
         helper.send(2)  # and it goes on answering
         with pytest.raises(RuntimeError):
             helper.answer()
+
+
+def test_the_error_that_leaves_the_block_is_raised_while_a_view_of_its_memory_is_held():
+    """Ctrl-C in the middle of copying a batch out leaves a view of the shared memory alive:
+    leaving the block still raises the KeyboardInterrupt (the CLI's exit 130), not the
+    BufferError that closing the memory under the view gives."""
+    with pytest.raises(KeyboardInterrupt):
+        with Forked(lambda memory, request: request, 4096, "test helper") as helper:
+            view = memoryview(helper.memory)
+            raise KeyboardInterrupt
+    view.release()
