@@ -495,7 +495,7 @@ def describe_bag(path: Path, topic_map: TopicMap | None = None) -> tuple[list[To
         first: dict[str, int] = {}
         last: dict[str, int] = {}
         seen: Counter = Counter()
-        for conn, log_ns, _ in bag.messages(set(bag.types)):
+        for conn, log_ns, _ in bag.messages(bag.connections(set(bag.types))):
             first.setdefault(conn.topic, log_ns)
             last[conn.topic] = log_ns
             seen[conn.topic] += 1

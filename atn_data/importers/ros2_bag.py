@@ -157,11 +157,10 @@ class CheckedBag:
         with self.guard("damaged ROS 2 bag"):
             return [c for c in self.reader.connections if c.topic in topics]
 
-    def messages(self, topics: set[str] | list) -> Iterator[tuple[object, int, bytes]]:
-        """(connection, log time, raw message) of `topics` (or of the connections listed),
-        in log-time order; a log time that is no integer of nanoseconds since the epoch (a
+    def messages(self, conns: list) -> Iterator[tuple[object, int, bytes]]:
+        """(connection, log time, raw message) of the connections `conns` (`connections`), in
+        log-time order; a log time that is no integer of nanoseconds since the epoch (a
         damaged storage) is refused."""
-        conns = topics if isinstance(topics, list) else self.connections(topics)
         with self.guard("damaged ROS 2 bag"):
             it = self.reader.messages(connections=conns) if conns else iter(())
         while True:
