@@ -24,6 +24,7 @@ from atn_data.errors import (
     BadInputError,
     EmptyRecordingError,
 )
+from atn_data.importers.cdr_fields import FieldReader
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
     BackgroundHash,
@@ -101,6 +102,11 @@ def stamp_ns(msg: object, log_ns: int, time_source: str) -> int:
         sec, nanosec = int(stamp.sec), int(stamp.nanosec)
     except (AttributeError, TypeError, ValueError):
         return log_ns
+    return stamp_of(sec, nanosec, log_ns)
+
+
+def stamp_of(sec: int, nanosec: int, log_ns: int) -> int:
+    """A stamp's nanoseconds, the log time where it is 0 (ValueError as `stamp_ns`)."""
     if not 0 <= nanosec < 1_000_000_000:
         raise ValueError(f"stamp.nanosec {nanosec} is not below one second")
     ns = sec * 1_000_000_000 + nanosec
@@ -113,7 +119,10 @@ def field_value(msg: object, dotted: str) -> float | None:
     value = msg
     for part in dotted.split("."):
         value = getattr(value, part)
-    value = float(value)
+    return _finite(float(value))
+
+
+def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
@@ -183,8 +192,21 @@ def _stamp(bag: CheckedBag, conn, msg, log_ns: int, options: ImportOptions) -> i
     try:
         return stamp_ns(msg, log_ns, options.time_source)
     except ValueError as exc:
-        where = f"{conn.topic} message at {log_ns} ns"
-        raise BadFieldError(bag.bag, printable(f"{where}: {exc}")) from exc
+        raise _bad_stamp(bag, conn, log_ns, exc) from exc
+
+
+def _read_stamp(bag: CheckedBag, conn, got: list, log_ns: int, options: ImportOptions) -> int:
+    """`_stamp` of a message read by a `FieldReader` (`got` starting with its stamp's parts)."""
+    if options.time_source == "log":
+        return log_ns
+    try:
+        return stamp_of(int(got[0]), int(got[1]), log_ns)
+    except ValueError as exc:
+        raise _bad_stamp(bag, conn, log_ns, exc) from exc
+
+
+def _bad_stamp(bag: CheckedBag, conn, log_ns: int, exc: ValueError) -> BadFieldError:
+    return BadFieldError(bag.bag, printable(f"{conn.topic} message at {log_ns} ns: {exc}"))
 
 
 def _prepare(
@@ -255,6 +277,13 @@ class _Run:
         self.signals_of: dict[str, list[tuple[str, Signal]]] = {}
         for name, sig in roles.signals.items():
             self.signals_of.setdefault(sig.topic, []).append((name, sig))
+        # each signal topic's numbers read out of its messages' bytes, where its layout allows
+        self.readers = {
+            topic: FieldReader.build(
+                bag.types[topic], [sig.field for _, sig in sigs], bag.fielddefs
+            )
+            for topic, sigs in self.signals_of.items()
+        }
         sigs = roles.signals
         self.driver = next(
             (sigs[n].topic for n in ("speed", "yaw_rate", "accel") if n in sigs), None
@@ -316,18 +345,23 @@ class _Run:
             self.front_times.append(frame.t)
 
     def _signal(self, conn, log_ns: int, raw: bytes) -> None:
-        msg = self.bag.decode(conn, log_ns, raw)
-        t = _stamp(self.bag, conn, msg, log_ns, self.options)
+        sigs = self.signals_of[conn.topic]
+        fast = self.readers[conn.topic]
+        got = fast.read(raw) if fast else None
+        if got is None:  # rosbags decodes it, and says what is wrong where it does not
+            msg = self.bag.decode(conn, log_ns, raw)
+            t = _stamp(self.bag, conn, msg, log_ns, self.options)
+        elif fast.has_stamp:
+            t = _read_stamp(self.bag, conn, got, log_ns, self.options)
+        else:
+            t = log_ns
         if not self._kept(conn.topic, t):
             return
-        for name, sig in self.signals_of.get(conn.topic, ()):
-            try:
-                value = field_value(msg, sig.field)
-            except (AttributeError, TypeError, ValueError) as exc:
-                raise BadFieldError(
-                    self.bag.bag,
-                    printable(f"{conn.topic} is {conn.msgtype} without a number at {sig.field}"),
-                ) from exc
+        if got is None:
+            values = [self._field(conn, msg, sig) for _, sig in sigs]
+        else:
+            values = [_finite(float(v)) for v in got[len(got) - len(sigs) :]]
+        for (name, sig), value in zip(sigs, values, strict=True):
             if name == "steering":
                 deg = None if value is None else steering_deg(value, sig.role)
                 if deg is None:
@@ -349,6 +383,15 @@ class _Run:
                 t, speed_mps=fresh["speed"], accel_mps2=fresh["accel"],
                 yaw_rate_dps=fresh["yaw_rate"],
             )  # fmt: skip
+
+    def _field(self, conn, msg, sig: Signal) -> float | None:
+        try:
+            return field_value(msg, sig.field)
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise BadFieldError(
+                self.bag.bag,
+                printable(f"{conn.topic} is {conn.msgtype} without a number at {sig.field}"),
+            ) from exc
 
     def _one_camera(self, conn, fid: str) -> None:
         """A camera topic's frames all come from one camera (one `header.frame_id`)."""

@@ -661,3 +661,28 @@ def test_read_in_another_process_or_here_the_recording_is_the_same_bytes(
     here = _import(bags[kind].path, tmp_path / "here")
     assert forked.frames == here.frames > 0
     assert forked.output.read_bytes() == here.output.read_bytes()
+
+
+@pytest.mark.parametrize("kind", ["mcap", "ackermann"])
+@pytest.mark.parametrize("time_source", ["header", "log"])
+def test_signals_read_out_of_their_bytes_are_the_recording_rosbags_decoding_gives(
+    bags, tmp_path, monkeypatch, kind, time_source
+):
+    """The signal topics' numbers are read straight out of their CDR bytes; decoding each
+    message with rosbags instead gives the same recording, byte for byte."""
+    from atn_data.importers import ros2
+
+    built = []
+    build = ros2.FieldReader.build
+
+    def counted(*args):
+        built.append(build(*args))
+        return built[-1]
+
+    monkeypatch.setattr(ros2.FieldReader, "build", counted)
+    fast = _import(bags[kind].path, tmp_path / "fast", time_source=time_source)
+    assert built and all(built)  # every signal topic of the profile read the fast way
+    monkeypatch.setattr(ros2.FieldReader, "build", lambda *args: None)
+    decoded = _import(bags[kind].path, tmp_path / "decoded", time_source=time_source)
+    assert fast.frames == decoded.frames > 0
+    assert fast.output.read_bytes() == decoded.output.read_bytes()

@@ -1,0 +1,227 @@
+"""A message's stamp and a few numbers read straight out of its CDR bytes, for the ROS 2
+import's signal topics (a drive's IMU, steering and velocity reports, many per camera frame).
+
+Written by hand because no library reads part of a message: rosbags builds all of it (an
+Imu's three covariance arrays, its nested objects), which was most of the import's own work.
+The layout is taken from the bag's message definitions, and is what rosbags reads: every
+primitive at its natural alignment, counted from after the 4-byte encapsulation header.
+Only layouts without sequences are read here (a sequence's alignment is rosbags' own rule);
+for any other, and for any message that does not fit its layout, `read` answers None and the
+caller decodes the message with rosbags, which then says what is wrong with it."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+# CDR primitive -> struct code; the size is the alignment.
+_CODES = {
+    "bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "int16": "h",
+    "uint16": "H", "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q",
+    "float32": "f", "float64": "d",
+}  # fmt: skip
+_STRING = None  # a segment that is a string: its length read from the message
+_MAX_LEAVES = 4096  # a layout longer than this (large fixed arrays of messages) is not read here
+_U32 = {"<": struct.Struct("<I"), ">": struct.Struct(">I")}
+
+
+class _NotHere(Exception):
+    """The layout has what this module does not read (rosbags reads it)."""
+
+
+@dataclass(frozen=True)
+class _Block:
+    """Fixed-size fields laid one after another: where the block starts is aligned to `align`,
+    and `codes` reads the wanted fields (each into its slot) with padding between them."""
+
+    align: int
+    size: int
+    codes: str
+    slots: tuple[int, ...]
+
+
+class FieldReader:
+    """Reads, for one message type, its stamp (`header.stamp`, or a top-level `stamp`) and the
+    numbers at `fields` (dotted paths, as a role names them)."""
+
+    def __init__(self, segments: list, wanted: int, has_stamp: bool) -> None:
+        self._wanted, self.has_stamp = wanted, has_stamp
+        self._plans = {
+            end: [seg if seg is _STRING else _compiled(seg, end) for seg in segments]
+            for end in "<>"
+        }
+
+    @classmethod
+    def build(cls, msgtype: str, fields: list[str], fielddefs: dict) -> FieldReader | None:
+        """The reader for `msgtype`'s `fields`, or None where the layout is one read only by
+        rosbags (a sequence, a wide string, a field not a number, a definition missing)."""
+        try:
+            stamp = _stamp_path(msgtype, fielddefs)
+            paths = [*stamp, *fields]
+            leaves: list = []
+            _flatten(msgtype, "", fielddefs, leaves)
+        except _NotHere:
+            return None
+        slot_of = {path: i for i, path in enumerate(paths)}
+        numbers = {path for path, code, count in leaves if code is not _STRING and count == 1}
+        if len(slot_of) != len(paths) or not numbers.issuperset(paths):
+            return None
+        return cls(_segments(leaves, slot_of), len(paths), bool(stamp))
+
+    def read(self, raw: bytes) -> list | None:
+        """The stamp's seconds and nanoseconds (where it has one) and the fields' values, in
+        order; None where `raw` is not one message of this layout, whole."""
+        head = raw[:2]
+        if head == b"\x00\x01":
+            plan, end = self._plans["<"], "<"
+        elif head == b"\x00\x00":
+            plan, end = self._plans[">"], ">"
+        else:
+            return None
+        values: list = [None] * self._wanted
+        pos, size = 0, len(raw) - 4
+        try:
+            for seg in plan:
+                if seg is _STRING:
+                    pos = (pos + 3) & -4
+                    length = _U32[end].unpack_from(raw, 4 + pos)[0]
+                    stop = pos + 4 + length
+                    if length < 1 or stop > size or raw[3 + stop] != 0:
+                        return None
+                    raw[8 + pos : 3 + stop].decode()  # as rosbags: a string must be UTF-8
+                    pos = stop
+                    continue
+                align, length, unpack, slots = seg
+                pos = (pos + align - 1) & -align
+                if pos + length > size:
+                    return None
+                if slots:
+                    for slot, value in zip(slots, unpack(raw, 4 + pos), strict=True):
+                        values[slot] = value
+                pos += length
+        except (struct.error, UnicodeDecodeError):
+            return None
+        if pos + 3 < size:  # more than padding left over: rosbags' size mismatch
+            return None
+        return values
+
+
+def _compiled(block: _Block, end: str) -> tuple:
+    unpack = struct.Struct(end + block.codes).unpack_from if block.slots else None
+    return block.align, block.size, unpack, block.slots
+
+
+def _stamp_path(msgtype: str, fielddefs: dict) -> list[str]:
+    """The paths of the stamp's seconds and nanoseconds, as `ros2.stamp_ns` finds the stamp;
+    none where the type has no stamp."""
+    fields = _fields(msgtype, fielddefs)
+    header = fields.get("header")
+    if header is not None:
+        if header[0] != _nodetype().NAME or "stamp" not in _fields(header[1], fielddefs):
+            raise _NotHere  # a header of its own kind: the full decode decides
+        return _time_paths("header.stamp", _fields(header[1], fielddefs)["stamp"], fielddefs)
+    if "stamp" in fields:
+        return _time_paths("stamp", fields["stamp"], fielddefs)
+    return []
+
+
+def _time_paths(path: str, desc: tuple, fielddefs: dict) -> list[str]:
+    if desc[0] != _nodetype().NAME:
+        raise _NotHere
+    time = _fields(desc[1], fielddefs)
+    for part in ("sec", "nanosec"):
+        kind = time.get(part)
+        if kind is None or kind[0] != _nodetype().BASE or kind[1][0] not in _CODES:
+            raise _NotHere
+    return [f"{path}.sec", f"{path}.nanosec"]
+
+
+def _fields(msgtype: str, fielddefs: dict) -> dict:
+    if msgtype not in fielddefs:
+        raise _NotHere
+    return dict(fielddefs[msgtype][1])
+
+
+def _nodetype():
+    from rosbags.interfaces import Nodetype
+
+    return Nodetype
+
+
+def _flatten(msgtype: str, prefix: str, fielddefs: dict, leaves: list) -> None:
+    """The layout's leaves in order: (path, struct code or _STRING, count)."""
+    node = _nodetype()
+    for name, (kind, desc) in _fields(msgtype, fielddefs).items():
+        path = f"{prefix}{name}"
+        if len(leaves) > _MAX_LEAVES:
+            raise _NotHere
+        if kind == node.NAME:
+            _flatten(desc, f"{path}.", fielddefs, leaves)
+        elif kind == node.BASE:
+            leaves.append((path, *_leaf(desc[0]), 1))
+        elif kind == node.ARRAY:
+            (sub_kind, sub), count = desc
+            if sub_kind == node.NAME:
+                for i in range(count):
+                    _flatten(sub, f"{path}[{i}].", fielddefs, leaves)
+            elif sub_kind == node.BASE and sub[0] in _CODES:
+                leaves.append((path, _CODES[sub[0]], count))
+            elif sub_kind == node.BASE and sub[0] == "string":
+                leaves.extend((f"{path}[{i}]", _STRING, 1) for i in range(count))
+            else:
+                raise _NotHere
+        else:  # a sequence
+            raise _NotHere
+
+
+def _leaf(basename: str) -> tuple:
+    if basename == "string":
+        return (_STRING,)
+    if basename not in _CODES:  # float128, wstring
+        raise _NotHere
+    return (_CODES[basename],)
+
+
+@dataclass
+class _Open:
+    """A block being laid out: its alignment and size so far; the codes reading its wanted
+    fields, up to `read_to`, and their slots."""
+
+    align: int
+    size: int = 0
+    codes: str = ""
+    read_to: int = 0
+    slots: list[int] = field(default_factory=list)
+
+    def add(self, width: int, code: str, count: int, slot: int | None) -> None:
+        offset = (self.size + width - 1) & -width
+        if slot is not None:
+            gap = offset - self.read_to
+            self.codes += f"{gap}x{code}" if gap else code
+            self.slots.append(slot)
+            self.read_to = offset + width
+        self.size = offset + width * count
+
+    def closed(self) -> _Block:
+        return _Block(self.align, self.size, self.codes, tuple(self.slots))
+
+
+def _segments(leaves: list, slot_of: dict[str, int]) -> list:
+    """The leaves as strings and blocks: a leaf joins the block before it when its alignment is
+    at most the block's (the block's start aligned, so is the leaf at its offset there)."""
+    segments: list = []
+    block: _Open | None = None
+    for path, code, count in leaves:
+        width = 0 if code is _STRING else struct.calcsize(code)
+        if block is not None and (code is _STRING or width > block.align):
+            segments.append(block.closed())
+            block = None
+        if code is _STRING:
+            segments.append(_STRING)
+            continue
+        if block is None:
+            block = _Open(width)
+        block.add(width, code, count, slot_of.get(path))
+    if block is not None:
+        segments.append(block.closed())
+    return segments

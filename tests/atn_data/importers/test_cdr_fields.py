@@ -1,0 +1,135 @@
+"""`FieldReader` against rosbags: the same stamp and numbers from the same bytes, in both byte
+orders and at every string length (the alignment after it), and no answer where rosbags
+refuses the message or where the layout is one only rosbags reads."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+from rosbags.interfaces import Nodetype
+
+from atn_data.importers.cdr_fields import FieldReader
+from tests.fixtures.ros2_bags import typestore
+
+CASES = {
+    "sensor_msgs/msg/Imu": ["angular_velocity.z", "linear_acceleration.x"],
+    "autoware_vehicle_msgs/msg/SteeringReport": ["steering_tire_angle"],
+    "autoware_vehicle_msgs/msg/VelocityReport": ["longitudinal_velocity", "heading_rate"],
+    "ackermann_msgs/msg/AckermannDriveStamped": ["drive.speed", "drive.steering_angle"],
+    "std_msgs/msg/Float64": ["data"],
+    "nav_msgs/msg/Odometry": ["twist.twist.angular.z", "pose.pose.position.x"],
+    "geometry_msgs/msg/TwistStamped": ["twist.linear.x"],
+    "std_msgs/msg/Bool": ["data"],
+}
+
+
+@pytest.fixture(scope="module")
+def store():
+    return typestore()
+
+
+def _message(store, typ: str, rng: random.Random):
+    """A message of `typ` with random values and strings of 0-8 characters."""
+    values = []
+    for _name, (kind, desc) in store.fielddefs[typ][1]:
+        if kind == Nodetype.NAME:
+            values.append(_message(store, desc, rng))
+        elif kind == Nodetype.ARRAY:
+            values.append(np.array([rng.uniform(-1, 1) for _ in range(desc[1])]))
+        elif desc[0] == "string":
+            values.append("é" * rng.randrange(0, 9))
+        elif desc[0] == "bool":
+            values.append(rng.random() < 0.5)
+        elif desc[0].startswith("float"):
+            values.append(rng.uniform(-50, 50))
+        else:
+            values.append(rng.randrange(0, 100))
+    return store.types[typ](*values)
+
+
+def _wanted(msg, paths: list[str]) -> list:
+    out = []
+    for dotted in paths:
+        value = msg
+        for part in dotted.split("."):
+            value = getattr(value, part)
+        out.append(value)
+    return out
+
+
+def _stamp_paths(msg) -> list[str]:
+    if hasattr(msg, "header"):
+        return ["header.stamp.sec", "header.stamp.nanosec"]
+    return ["stamp.sec", "stamp.nanosec"] if hasattr(msg, "stamp") else []
+
+
+@pytest.mark.parametrize("typ", sorted(CASES))
+def test_the_numbers_are_rosbags_numbers_in_both_byte_orders(store, typ):
+    reader = FieldReader.build(typ, CASES[typ], store.fielddefs)
+    assert reader is not None
+    rng = random.Random(typ)
+    for _ in range(60):
+        msg = _message(store, typ, rng)
+        for little in (True, False):
+            raw = bytes(store.serialize_cdr(msg, typ, little_endian=little))
+            back = store.deserialize_cdr(raw, typ)
+            assert reader.read(raw) == _wanted(back, _stamp_paths(back) + CASES[typ])
+            assert reader.has_stamp == bool(_stamp_paths(back))
+
+
+def _rosbags_reads(store, raw: bytes, typ: str) -> bool:
+    try:
+        store.deserialize_cdr(raw, typ)
+    except Exception:  # noqa: BLE001 - any refusal
+        return False
+    return True
+
+
+@pytest.mark.parametrize("typ", sorted(CASES))
+def test_a_message_cut_short_or_with_bytes_past_its_end_is_read_only_as_rosbags_reads_it(
+    store, typ
+):
+    reader = FieldReader.build(typ, CASES[typ], store.fielddefs)
+    rng = random.Random(f"cut {typ}")
+    refused = 0
+    for _ in range(20):
+        raw = bytes(store.serialize_cdr(_message(store, typ, rng), typ))
+        for bad in (*(raw[:-n] for n in (1, 2, 3, 4, 5, 8, 9)), *(raw + b"\0" * n for n in (3, 4))):
+            got = reader.read(bad)
+            if _rosbags_reads(store, bad, typ):  # only padding cut off, or added
+                back = store.deserialize_cdr(bad, typ)
+                assert got == _wanted(back, _stamp_paths(back) + CASES[typ])
+            else:
+                assert got is None
+                refused += 1
+    assert refused  # the cuts did reach into the fields
+
+
+def test_a_string_without_its_terminator_or_not_utf8_is_left_to_rosbags(store):
+    typ = "sensor_msgs/msg/Imu"
+    reader = FieldReader.build(typ, CASES[typ], store.fielddefs)
+    msg = _message(store, typ, random.Random(3))
+    msg.header.frame_id = "imu"
+    raw = bytearray(store.serialize_cdr(msg, typ))
+    assert reader.read(bytes(raw)) is not None
+    at = raw.index(b"imu\0")
+    for damaged in (raw[: at + 3] + b"!" + raw[at + 4 :], raw[:at] + b"\xff" + raw[at + 1 :]):
+        assert reader.read(bytes(damaged)) is None
+        assert not _rosbags_reads(store, bytes(damaged), typ)
+    assert reader.read(b"\x01\x00" + bytes(raw[2:])) is None  # not a CDR encapsulation
+
+
+def test_layouts_only_rosbags_reads_have_no_reader(store):
+    defs = store.fielddefs
+    # a sequence before the field (its alignment is rosbags' own rule)
+    assert FieldReader.build("sensor_msgs/msg/JointState", ["header.stamp.sec"], defs) is None
+    assert FieldReader.build("sensor_msgs/msg/Imu", ["header.frame_id"], defs) is None  # a string
+    assert FieldReader.build("sensor_msgs/msg/Imu", ["orientation_covariance"], defs) is None
+    assert FieldReader.build("sensor_msgs/msg/Imu", ["no.such"], defs) is None
+    assert FieldReader.build("no_pkg/msg/Missing", ["data"], defs) is None
+    # the same field asked for twice, or a stamp part asked for as a field
+    assert FieldReader.build("std_msgs/msg/Float64", ["data", "data"], defs) is None
+    imu = FieldReader.build("sensor_msgs/msg/Imu", ["header.stamp.sec"], defs)
+    assert imu is None
