@@ -24,7 +24,6 @@ from atn_data.errors import (
     BadInputError,
     EmptyRecordingError,
 )
-from atn_data.importers.cdr_fields import FieldReader
 from atn_data.importers.common import (
     MAX_IMAGE_BYTES,
     BackgroundHash,
@@ -35,6 +34,7 @@ from atn_data.importers.common import (
     make_provenance,
 )
 from atn_data.importers.decode_check import DecodeCheck
+from atn_data.importers.message_fields import FieldReader
 from atn_data.importers.read_ahead import Frame, ReadAhead
 from atn_data.importers.ros2_bag import (
     CheckedBag,
@@ -351,7 +351,7 @@ class _Run:
         if got is None:  # rosbags decodes it, and says what is wrong where it does not
             msg = self.bag.decode(conn, log_ns, raw)
             t = _stamp(self.bag, conn, msg, log_ns, self.options)
-        elif fast.has_stamp:
+        elif fast.stamp:
             t = _read_stamp(self.bag, conn, got, log_ns, self.options)
         else:
             t = log_ns

@@ -46,6 +46,7 @@ from atn_data.importers.common import (
     source_file_entry,
 )
 from atn_data.importers.decode_check import DecodeCheck
+from atn_data.importers.message_fields import FieldReader
 from atn_data.importers.read_ahead import Frame, ReadAhead
 from atn_data.layout import CAMERA_FRONT, CAMERA_LEFT, CAMERA_RIGHT, RecordingWriter
 from atn_data.progress import Advance
@@ -196,6 +197,11 @@ class CheckedBag:
     def start_time(self) -> int:
         return self._damaged(lambda: self._reader.start_time)
 
+    @property
+    def fielddefs(self) -> dict:
+        """The message definitions, the bag's own among them (rosbags' field lists)."""
+        return self._reader.typestore.fielddefs
+
     def messages(self, connections) -> Iterator[tuple]:
         """The messages of `connections` in bag order."""
         it = self._reader.messages(connections=connections)
@@ -310,6 +316,8 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
         imu = _Imu()
         topics = {topic: cameras[cam] for topic, cam in by_topic.items()}
         events = partial(_events, reader, wanted, topics, options)
+        read_as = {c.topic: c.msgtype for c in wanted}
+        fast = {topic: _field_reader(reader, read_as.get(topic), topic) for topic in _FIELDS}
         with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
             # the reader forked before the hash's thread starts; from then on only it reads
             with ReadAhead(events) as ahead:
@@ -332,16 +340,12 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
                             front_times.append(item.t)
                         writer.image(topic, item.t, *item.image)
                         continue
-                    msg = reader.deserialize(item, conn, bag_ns)
+                    t, values = _signal(reader, conn, bag_ns, item, fast[conn.topic])
                     counts[conn.topic] += 1
-                    try:
-                        t = _stamp_ns(msg, bag_ns)
-                        if conn.topic == IMU:
-                            imu = _Imu(t, _finite(msg.linear_acceleration.x), _yaw_dps(msg))
-                        else:
-                            _write_steering(writer, t, msg, imu, result)
-                    except (AttributeError, TypeError, ValueError) as exc:
-                        raise _not_its_fields(bag, conn, bag_ns, exc) from exc
+                    if conn.topic == IMU:
+                        imu = _Imu(t, _finite(values[0]), _yaw_dps(values[1]))
+                    else:
+                        _write_steering(writer, t, *values, imu, result)
             if not front_times:
                 raise EmptyRecordingError(bag, "no front camera frame could be read")
             result.undecodable += check.undecodable()
@@ -351,6 +355,46 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
     result.frames = len(front_times)
     result.skipped = +result.skipped
     return result
+
+
+# The numbers each signal topic's role reads.
+_FIELDS = {
+    IMU: ("linear_acceleration.x", "angular_velocity.z"),
+    STEERING_REPORT: ("steering_wheel_angle", "speed"),
+}
+
+
+def _field_reader(reader: CheckedBag, msgtype: str | None, topic: str) -> FieldReader | None:
+    """The topic's numbers read out of its messages' bytes, where its layout allows and its
+    stamp is where `_stamp_ns` looks (the header's)."""
+    if msgtype is None:
+        return None
+    fast = FieldReader.build(msgtype, list(_FIELDS[topic]), reader.fielddefs, ros1=True)
+    return fast if fast is not None and fast.stamp in ("", "header.stamp") else None
+
+
+def _signal(
+    reader: CheckedBag, conn, bag_ns: int, raw: bytes, fast: FieldReader | None
+) -> tuple[int, list[float]]:
+    """A steering or IMU message's time and the numbers its role reads (`_FIELDS`): read from
+    its bytes where `fast` can, else decoded by rosbags (whose error names what is wrong)."""
+    got = fast.read(raw) if fast is not None else None
+    if got is not None:
+        if not fast.stamp:
+            return bag_ns, [float(v) for v in got]
+        ns = int(got[0]) * 1_000_000_000 + int(got[1])
+        return (ns if ns > 0 else bag_ns), [float(v) for v in got[2:]]
+    msg = reader.deserialize(raw, conn, bag_ns)
+    try:
+        values = []
+        for dotted in _FIELDS[conn.topic]:
+            value = msg
+            for part in dotted.split("."):
+                value = getattr(value, part)
+            values.append(float(value))
+        return _stamp_ns(msg, bag_ns), values
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise _not_its_fields(reader.path, conn, bag_ns, exc) from exc
 
 
 def _not_its_fields(bag: Path, conn, bag_ns: int, exc: Exception) -> BadFieldError:
@@ -429,9 +473,9 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _yaw_dps(msg: object) -> float | None:
+def _yaw_dps(z_rad_s: float) -> float | None:
     """ROS yaw rate is positive counter-clockwise (left); the layout's is positive right."""
-    z = _finite(msg.angular_velocity.z)
+    z = _finite(z_rad_s)
     return None if z is None else -math.degrees(z)
 
 
@@ -451,8 +495,8 @@ def _image(topic: str, msg, options: ImportOptions) -> tuple[bytes, str, bool] |
     return encode_bgr(bgr, options), options.image_format, False
 
 
-def _write_steering(writer, t, msg, imu: _Imu, result: ImportResult) -> None:
-    angle = _finite(msg.steering_wheel_angle)
+def _write_steering(writer, t, angle_rad: float, speed: float, imu: _Imu, result) -> None:
+    angle = _finite(angle_rad)
     if angle is None:
         result.skipped["steering reports with a non-finite angle"] += 1
     else:
@@ -461,7 +505,7 @@ def _write_steering(writer, t, msg, imu: _Imu, result: ImportResult) -> None:
     fresh = abs(t - imu.t_ns) <= IMU_HOLD_NS
     writer.kinematics(
         t,
-        speed_mps=_finite(msg.speed),
+        speed_mps=_finite(speed),
         accel_mps2=imu.accel_mps2 if fresh else None,
         yaw_rate_dps=imu.yaw_rate_dps if fresh else None,
     )

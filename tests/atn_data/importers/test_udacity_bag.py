@@ -352,3 +352,26 @@ def test_front_frames_that_do_not_decode_are_kept_and_counted(tmp_path, monkeypa
     assert any("3 of 30 frames do not decode" in w for w in res.warnings())
     front = [m.value.data for m in _messages(res.output, CAMERA_FRONT)]
     assert front == [p for _t, p in written["/center_camera/image_color/compressed"]]
+
+
+def test_signals_read_out_of_their_bytes_are_the_recording_rosbags_decoding_gives(
+    bag, tmp_path, monkeypatch
+):
+    """The steering reports' and the IMU's numbers are read straight out of their bytes;
+    decoding each message with rosbags instead gives the same recording, byte for byte."""
+    from atn_data.importers import udacity_bag
+
+    built = []
+    build = udacity_bag.FieldReader.build
+
+    def counted(*args, **kwargs):
+        built.append(build(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(udacity_bag.FieldReader, "build", counted)
+    fast = _import(bag[0], tmp_path / "fast")
+    assert len(built) == 2 and all(built)  # the steering report and the IMU
+    monkeypatch.setattr(udacity_bag.FieldReader, "build", lambda *args, **kwargs: None)
+    decoded = _import(bag[0], tmp_path / "decoded")
+    assert fast.frames == decoded.frames > 0
+    assert fast.output.read_bytes() == decoded.output.read_bytes()

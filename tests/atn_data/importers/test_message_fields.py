@@ -1,6 +1,6 @@
-"""`FieldReader` against rosbags: the same stamp and numbers from the same bytes, in both byte
-orders and at every string length (the alignment after it), and no answer where rosbags
-refuses the message or where the layout is one only rosbags reads."""
+"""`FieldReader` against rosbags: the same stamp and numbers from the same bytes, in CDR's two
+byte orders and in ROS 1's format, at every string length (CDR's alignment after it), and no
+answer where rosbags refuses the message or where the layout is one only rosbags reads."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from rosbags.interfaces import Nodetype
 
-from atn_data.importers.cdr_fields import FieldReader
+from atn_data.importers.message_fields import FieldReader
+from tests.fixtures import ros_bags
 from tests.fixtures.ros2_bags import typestore
 
 CASES = {
@@ -25,9 +26,22 @@ CASES = {
 }
 
 
+ROS1_CASES = {
+    "sensor_msgs/msg/Imu": ["linear_acceleration.x", "angular_velocity.z"],
+    "dbw_mkz_msgs/msg/SteeringReport": ["steering_wheel_angle", "speed"],
+    "geometry_msgs/msg/TwistStamped": ["twist.angular.z"],
+    "std_msgs/msg/Float32": ["data"],
+}
+
+
 @pytest.fixture(scope="module")
 def store():
     return typestore()
+
+
+@pytest.fixture(scope="module")
+def ros1_store():
+    return ros_bags.typestore()
 
 
 def _message(store, typ: str, rng: random.Random):
@@ -76,7 +90,8 @@ def test_the_numbers_are_rosbags_numbers_in_both_byte_orders(store, typ):
             raw = bytes(store.serialize_cdr(msg, typ, little_endian=little))
             back = store.deserialize_cdr(raw, typ)
             assert reader.read(raw) == _wanted(back, _stamp_paths(back) + CASES[typ])
-            assert reader.has_stamp == bool(_stamp_paths(back))
+            stamp = _stamp_paths(back)
+            assert reader.stamp == (stamp[0].removesuffix(".sec") if stamp else "")
 
 
 def _rosbags_reads(store, raw: bytes, typ: str) -> bool:
@@ -133,3 +148,41 @@ def test_layouts_only_rosbags_reads_have_no_reader(store):
     assert FieldReader.build("std_msgs/msg/Float64", ["data", "data"], defs) is None
     imu = FieldReader.build("sensor_msgs/msg/Imu", ["header.stamp.sec"], defs)
     assert imu is None
+
+
+@pytest.mark.parametrize("typ", sorted(ROS1_CASES))
+def test_ros1_numbers_are_rosbags_numbers(ros1_store, typ):
+    reader = FieldReader.build(typ, ROS1_CASES[typ], ros1_store.fielddefs, ros1=True)
+    assert reader is not None
+    rng = random.Random(typ)
+    for _ in range(60):
+        raw = bytes(ros1_store.serialize_ros1(_message(ros1_store, typ, rng), typ))
+        back = ros1_store.deserialize_ros1(raw, typ)
+        assert reader.read(raw) == _wanted(back, _stamp_paths(back) + ROS1_CASES[typ])
+
+
+@pytest.mark.parametrize("typ", sorted(ROS1_CASES))
+def test_a_ros1_message_of_any_other_size_is_left_to_rosbags(ros1_store, typ):
+    """ROS 1 has no padding: a byte short or a byte over is a message rosbags refuses."""
+    reader = FieldReader.build(typ, ROS1_CASES[typ], ros1_store.fielddefs, ros1=True)
+    rng = random.Random(f"cut {typ}")
+    for _ in range(20):
+        raw = bytes(ros1_store.serialize_ros1(_message(ros1_store, typ, rng), typ))
+        for bad in (raw[:-1], raw[:-4], raw + b"\0", raw + b"\0" * 4):
+            assert reader.read(bad) is None
+            with pytest.raises(Exception):  # noqa: B017 - rosbags' own error, any
+                ros1_store.deserialize_ros1(bad, typ)
+
+
+def test_a_ros1_frame_id_not_utf8_is_left_to_rosbags(ros1_store):
+    typ = "sensor_msgs/msg/Imu"
+    reader = FieldReader.build(typ, ROS1_CASES[typ], ros1_store.fielddefs, ros1=True)
+    msg = _message(ros1_store, typ, random.Random(4))
+    msg.header.frame_id = "imu"
+    raw = bytearray(ros1_store.serialize_ros1(msg, typ))
+    assert reader.read(bytes(raw)) is not None
+    at = raw.index(b"imu")
+    damaged = bytes(raw[:at] + b"\xff" + raw[at + 1 :])
+    assert reader.read(damaged) is None
+    with pytest.raises(Exception):  # noqa: B017 - rosbags' own error, any
+        ros1_store.deserialize_ros1(damaged, typ)

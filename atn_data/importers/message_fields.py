@@ -1,13 +1,15 @@
-"""A message's stamp and a few numbers read straight out of its CDR bytes, for the ROS 2
-import's signal topics (a drive's IMU, steering and velocity reports, many per camera frame).
+"""A message's stamp and a few numbers read straight out of its serialized bytes (ROS 2's CDR
+or ROS 1's format), for the bag imports' signal topics (a drive's IMU, steering and velocity
+reports, many per camera frame).
 
 Written by hand because no library reads part of a message: rosbags builds all of it (an
-Imu's three covariance arrays, its nested objects), which was most of the import's own work.
-The layout is taken from the bag's message definitions, and is what rosbags reads: every
-primitive at its natural alignment, counted from after the 4-byte encapsulation header.
-Only layouts without sequences are read here (a sequence's alignment is rosbags' own rule);
-for any other, and for any message that does not fit its layout, `read` answers None and the
-caller decodes the message with rosbags, which then says what is wrong with it."""
+Imu's three covariance arrays, its nested objects), which was most of the imports' own work.
+The layout is taken from the bag's message definitions, and is what rosbags reads: in CDR,
+every primitive at its natural alignment counted from after the 4-byte encapsulation header,
+strings ending in a NUL; in ROS 1, everything packed, little-endian. Only layouts without
+sequences are read here (a CDR sequence's alignment is rosbags' own rule); for any other, and
+for any message that does not fit its layout whole, `read` answers None and the caller
+decodes the message with rosbags, which then says what is wrong with it."""
 
 from __future__ import annotations
 
@@ -41,20 +43,24 @@ class _Block:
 
 
 class FieldReader:
-    """Reads, for one message type, its stamp (`header.stamp`, or a top-level `stamp`) and the
-    numbers at `fields` (dotted paths, as a role names them)."""
+    """Reads, for one message type, its stamp (`header.stamp`, or a top-level `stamp`; which
+    one is `stamp`, "" for none) and the numbers at `fields` (dotted paths, as a role names
+    them)."""
 
-    def __init__(self, segments: list, wanted: int, has_stamp: bool) -> None:
-        self._wanted, self.has_stamp = wanted, has_stamp
+    def __init__(self, segments: list, wanted: int, stamp: str, ros1: bool) -> None:
+        self._wanted, self.stamp, self._ros1 = wanted, stamp, ros1
         self._plans = {
             end: [seg if seg is _STRING else _compiled(seg, end) for seg in segments]
             for end in "<>"
         }
 
     @classmethod
-    def build(cls, msgtype: str, fields: list[str], fielddefs: dict) -> FieldReader | None:
-        """The reader for `msgtype`'s `fields`, or None where the layout is one read only by
-        rosbags (a sequence, a wide string, a field not a number, a definition missing)."""
+    def build(
+        cls, msgtype: str, fields: list[str], fielddefs: dict, ros1: bool = False
+    ) -> FieldReader | None:
+        """The reader for `msgtype`'s `fields` (in ROS 1's format where `ros1`), or None where
+        the layout is one read only by rosbags (a sequence, a wide string, a field not a
+        number, a definition missing)."""
         try:
             stamp = _stamp_path(msgtype, fielddefs)
             paths = [*stamp, *fields]
@@ -66,29 +72,32 @@ class FieldReader:
         numbers = {path for path, code, count in leaves if code is not _STRING and count == 1}
         if len(slot_of) != len(paths) or not numbers.issuperset(paths):
             return None
-        return cls(_segments(leaves, slot_of), len(paths), bool(stamp))
+        stamp_path = stamp[0].rsplit(".", 1)[0] if stamp else ""
+        return cls(_segments(leaves, slot_of, not ros1), len(paths), stamp_path, ros1)
 
     def read(self, raw: bytes) -> list | None:
         """The stamp's seconds and nanoseconds (where it has one) and the fields' values, in
         order; None where `raw` is not one message of this layout, whole."""
-        head = raw[:2]
-        if head == b"\x00\x01":
-            plan, end = self._plans["<"], "<"
-        elif head == b"\x00\x00":
-            plan, end = self._plans[">"], ">"
+        if self._ros1:
+            plan, end, base = self._plans["<"], "<", 0
+        elif raw[:2] == b"\x00\x01":
+            plan, end, base = self._plans["<"], "<", 4
+        elif raw[:2] == b"\x00\x00":
+            plan, end, base = self._plans[">"], ">", 4
         else:
             return None
         values: list = [None] * self._wanted
-        pos, size = 0, len(raw) - 4
+        pos, size, cdr = 0, len(raw) - base, not self._ros1
         try:
             for seg in plan:
                 if seg is _STRING:
-                    pos = (pos + 3) & -4
-                    length = _U32[end].unpack_from(raw, 4 + pos)[0]
+                    if cdr:
+                        pos = (pos + 3) & -4
+                    length = _U32[end].unpack_from(raw, base + pos)[0]
                     stop = pos + 4 + length
-                    if length < 1 or stop > size or raw[3 + stop] != 0:
+                    if stop > size or (cdr and (length < 1 or raw[base + stop - 1] != 0)):
                         return None
-                    raw[8 + pos : 3 + stop].decode()  # as rosbags: a string must be UTF-8
+                    raw[base + pos + 4 : base + stop - cdr].decode()  # as rosbags: UTF-8
                     pos = stop
                     continue
                 align, length, unpack, slots = seg
@@ -96,12 +105,14 @@ class FieldReader:
                 if pos + length > size:
                     return None
                 if slots:
-                    for slot, value in zip(slots, unpack(raw, 4 + pos), strict=True):
+                    for slot, value in zip(slots, unpack(raw, base + pos), strict=True):
                         values[slot] = value
                 pos += length
         except (struct.error, UnicodeDecodeError):
             return None
-        if pos + 3 < size:  # more than padding left over: rosbags' size mismatch
+        # what rosbags refuses as a size mismatch: more than CDR's padding left over, or in
+        # ROS 1 any byte at all
+        if (pos + 3 < size) if cdr else (pos != size):
             return None
         return values
 
@@ -193,8 +204,9 @@ class _Open:
     read_to: int = 0
     slots: list[int] = field(default_factory=list)
 
-    def add(self, width: int, code: str, count: int, slot: int | None) -> None:
-        offset = (self.size + width - 1) & -width
+    def add(self, align: int, code: str, count: int, slot: int | None) -> None:
+        width = struct.calcsize(code)
+        offset = (self.size + align - 1) & -align
         if slot is not None:
             gap = offset - self.read_to
             self.codes += f"{gap}x{code}" if gap else code
@@ -206,22 +218,23 @@ class _Open:
         return _Block(self.align, self.size, self.codes, tuple(self.slots))
 
 
-def _segments(leaves: list, slot_of: dict[str, int]) -> list:
-    """The leaves as strings and blocks: a leaf joins the block before it when its alignment is
-    at most the block's (the block's start aligned, so is the leaf at its offset there)."""
+def _segments(leaves: list, slot_of: dict[str, int], aligned: bool) -> list:
+    """The leaves as strings and blocks: a leaf joins the block before it when its alignment
+    (its size where `aligned`, else 1) is at most the block's (the block's start aligned, so
+    is the leaf at its offset there)."""
     segments: list = []
     block: _Open | None = None
     for path, code, count in leaves:
-        width = 0 if code is _STRING else struct.calcsize(code)
-        if block is not None and (code is _STRING or width > block.align):
+        align = 0 if code is _STRING else struct.calcsize(code) if aligned else 1
+        if block is not None and (code is _STRING or align > block.align):
             segments.append(block.closed())
             block = None
         if code is _STRING:
             segments.append(_STRING)
             continue
         if block is None:
-            block = _Open(width)
-        block.add(width, code, count, slot_of.get(path))
+            block = _Open(align)
+        block.add(align, code, count, slot_of.get(path))
     if block is not None:
         segments.append(block.closed())
     return segments
