@@ -16,9 +16,9 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-# CDR primitive -> struct code; the size is the alignment.
+# A primitive -> struct code, as rosbags reads it (its `byte` signed); CDR aligns it to its size.
 _CODES = {
-    "bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "int16": "h",
+    "bool": "?", "byte": "b", "char": "B", "int8": "b", "uint8": "B", "int16": "h",
     "uint16": "H", "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q",
     "float32": "f", "float64": "d",
 }  # fmt: skip

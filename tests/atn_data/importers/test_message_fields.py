@@ -23,6 +23,10 @@ CASES = {
     "nav_msgs/msg/Odometry": ["twist.twist.angular.z", "pose.pose.position.x"],
     "geometry_msgs/msg/TwistStamped": ["twist.linear.x"],
     "std_msgs/msg/Bool": ["data"],
+    "std_msgs/msg/Byte": ["data"],
+    "std_msgs/msg/Char": ["data"],
+    "std_msgs/msg/Int8": ["data"],
+    "std_msgs/msg/UInt64": ["data"],
 }
 
 
@@ -58,8 +62,10 @@ def _message(store, typ: str, rng: random.Random):
             values.append(rng.random() < 0.5)
         elif desc[0].startswith("float"):
             values.append(rng.uniform(-50, 50))
-        else:
-            values.append(rng.randrange(0, 100))
+        elif desc[0] in ("char", "uint8") or desc[0].startswith("uint"):
+            values.append(rng.randrange(0, 256))
+        else:  # signed: byte, int8..int64
+            values.append(rng.randrange(-128, 128))
     return store.types[typ](*values)
 
 
