@@ -359,6 +359,11 @@ def main() -> None:
         f"each side run {args.repeat} times, alternately; medians below (the timed-section CPU "
         f"ratio of each round: {', '.join(f'{r:.2f}x' for r in round_ratios)})"
     )
+    per_frame = [  # which side moved from round to round
+        f"{f['section_cpu_s'] / f['frames'] * 1e6:.0f}/{i['section_cpu_s'] / i['frames'] * 1e6:.0f}"
+        for f, i in zip(floors, imports, strict=True)
+    ]
+    print(f"CPU us a frame of each round, floor/import: {', '.join(per_frame)}")
     print(
         f"floor  (h5py read + cv2 JPEG q95): {fps_floor:8.1f} frames/s  "
         f"peak RSS {floor['peak_rss_mb']:.0f} MB"
