@@ -75,9 +75,10 @@ def _drive(store, n: int = 6, stamps=None) -> list[tuple]:
     return out
 
 
-def _mcap(path, store, events, channel=lambda topic, typ, msg: 0) -> None:
+def _mcap(path, store, events, channel=lambda topic, typ, msg: 0, data_of=None) -> None:
     """A bare MCAP as ros2 bag record writes one (profile ros2, ros2msg schemas, CDR), written
-    with the mcap library; `channel` splits a topic over channels of its own."""
+    with the mcap library; `channel` splits a topic over channels of its own; `data_of(log
+    time, CDR bytes)` gives the bytes written instead (a damaged message)."""
     from mcap.writer import Writer
 
     with open(path, "wb") as f:
@@ -91,6 +92,7 @@ def _mcap(path, store, events, channel=lambda topic, typ, msg: 0) -> None:
             if key not in channels:
                 channels[key] = w.register_channel(topic, "cdr", schemas[typ], {})
             data = bytes(store.serialize_cdr(msg, typ))
+            data = data_of(t, data) if data_of else data
             w.add_message(channels[key], log_time=t, publish_time=t, data=data)
         w.finish()
 
@@ -295,4 +297,27 @@ def test_a_stamp_of_a_second_or_more_of_nanoseconds_is_named(store, tmp_path):
     bag = tmp_path / "nanosec"
     write_events(bag, events)
     with pytest.raises(BadFieldError, match=f"{CAM} message at {t} ns: stamp.nanosec 4000000000"):
+        _import(bag, tmp_path / "out")
+
+
+def test_a_steering_message_cut_short_is_rosbags_error_naming_it(store, tmp_path):
+    """Signal messages are read straight out of their bytes; one that does not fit its layout
+    goes to rosbags, whose refusal names the message."""
+    events = _drive(store)
+    cut = events[5][0]  # the third steering message
+    bag = tmp_path / "cut.mcap"
+    _mcap(bag, store, events, data_of=lambda t, data: data[:-6] if t == cut else data)
+    why = f"{STEER} message at {cut} ns does not decode as {ACK}"
+    with pytest.raises(BadFieldError, match=why):
+        _import(bag, tmp_path / "out")
+
+
+def test_a_steering_stamp_of_a_second_or_more_of_nanoseconds_is_named(store, tmp_path):
+    events = _drive(store)
+    t, topic, typ, msg = events[3]
+    assert topic == STEER
+    msg.header.stamp = store.types["builtin_interfaces/msg/Time"](sec=1, nanosec=4_000_000_000)
+    bag = tmp_path / "nanosec"
+    write_events(bag, events)
+    with pytest.raises(BadFieldError, match=f"{STEER} message at {t} ns: stamp.nanosec 4000000000"):
         _import(bag, tmp_path / "out")
