@@ -3,7 +3,7 @@ or ROS 1's format), for the bag imports' signal topics (a drive's IMU, steering 
 reports, many per camera frame).
 
 Written by hand because no library reads part of a message: rosbags builds all of it (an
-Imu's three covariance arrays, its nested objects), which was most of the imports' own work.
+Imu's three covariance arrays, its nested objects), much of the importing thread's work.
 The layout is taken from the bag's message definitions, and is what rosbags reads: in CDR,
 every primitive at its natural alignment counted from after the 4-byte encapsulation header,
 strings ending in a NUL; in ROS 1, everything packed, little-endian. Only layouts without
