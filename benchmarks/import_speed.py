@@ -174,6 +174,27 @@ print(json.dumps({"seconds": seconds, "rss_mb": 0, "section_cpu_s": section_cpu,
 )
 
 
+# Not part of the floor either: the provenance's digests, BLAKE3 of the clip's two files, made
+# by the import's own call (`source_file_entries`, mapped, as its worker makes it), so that the
+# share of the import's CPU that hashing its sources takes can be told apart from the rest.
+HASH = (
+    SECTION_CPU
+    + """
+import sys, time, json
+from pathlib import Path
+sys.path.insert(0, sys.argv[2])
+from settle import settle
+from atn_data.importers.common import source_file_entries
+paths = [Path(p) for p in sys.argv[1].split(",")]
+settle()
+c = cpu_s(); k = sys_s(); t = time.perf_counter()
+source_file_entries(paths, 2, True)
+seconds = time.perf_counter() - t; section_cpu = cpu_s() - c
+print(json.dumps({"seconds": seconds, "rss_mb": 0, "section_cpu_s": section_cpu,
+                  "section_sys_s": sys_s() - k, "children_left": False}))
+"""
+)
+
 # Where each side's CPU goes, from one more run of each, instrumented (not timed): the floor's
 # read and encode (CPU of the process around each), the import's stages by the function that
 # does them, in the process that runs it (the workers' stages written to files, one per
@@ -332,11 +353,13 @@ def main() -> None:
         short_clip = make_clip(tmp / "short", args.frames // 2)
         os.sync()  # the clips' pages written back now, not by the kernel while either side runs
         cam = next((long_clip / "camera").glob("*.h5"))
-        floors, mapped_floors, imports, writes = [], [], [], []
+        sources = ",".join(str(next((long_clip / d).glob("*.h5"))) for d in ("camera", "log"))
+        floors, mapped_floors, imports, writes, hashes = [], [], [], [], []
         size = 0
         for k in range(args.repeat):
             floors.append(_run_measured(FLOOR, str(cam), HERE, "h5py"))
             mapped_floors.append(_run_measured(FLOOR, str(cam), HERE, "mapped"))
+            hashes.append(_run_measured(HASH, sources, HERE))
             if size:
                 writes.append(_run_measured(WRITE, str(tmp / f"write{k}.bin"), str(size)))
             imports.append(_run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE))
@@ -346,6 +369,7 @@ def main() -> None:
         staged = _staged(cam, long_clip, tmp / "out_staged", tmp)
         out_mb = sum(p.stat().st_size for p in (tmp / "out").glob("*.mcap")) / 2**20
     floor, imp, write = _median_run(floors), _median_run(imports), _median_run(writes)
+    hashed = _median_run(hashes)
     mapped_floor = _median_run(mapped_floors)
     round_ratios = [  # in the order run: the machine's drift shows
         (i["section_cpu_s"] / i["frames"]) / (f["section_cpu_s"] / f["frames"])
@@ -395,6 +419,13 @@ def main() -> None:
         f"{write_us:.0f} us of CPU per frame, {1e6 * write['section_sys_s'] / imp['frames']:.0f}"
         f" us of it in the kernel; import/(floor + that write) = "
         f"{sec_import / (sec_floor + write_us):.2f}x (for comparison only, not the target)"
+    )
+    hash_us = hashed["section_cpu_s"] / imp["frames"] * 1e6
+    print(
+        f"BLAKE3 of the clip's camera and log files, as the import's worker makes the "
+        f"provenance's digests (not in the floor): {hash_us:.0f} us of CPU per frame; "
+        f"import/(floor + that hash) = {sec_import / (sec_floor + hash_us):.2f}x (for comparison "
+        "only, not the target)"
     )
     mapped_us = mapped_floor["section_cpu_s"] / mapped_floor["frames"] * 1e6
     print(
