@@ -13,7 +13,9 @@ export: read each frame's JPEG from the shards, decode it, encode every camera w
 the export's codec and settings. Imports also hash their sources for the provenance and write
 MCAP; the floors do not. For the kinds whose messages pass through (bag, donkey, ros2) a peer
 runs too, for comparison and not as the target: the floor plus writing every message it read,
-as it read it, with the mcap library's stock Writer. Every run is a process of its own (its
+as it read it, with the mcap library's stock Writer. For every import, the CPU of the
+provenance's hash (the format's `source_files`) is measured too, and the import's CPU shown
+against the floor's plus that (not a target either). Every run is a process of its own (its
 peak RSS its own); each kind runs at half its size and at its size, to show that memory stays
 flat in a clip's length.
 
@@ -96,6 +98,24 @@ settle()  # the libraries' start-up threads idle first (benchmarks/settle.py)
 c0 = cpu_s(); t0 = time.perf_counter()
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
 report(r.frames, t0, c0)
+"""
+)
+
+# Not a floor's work either: the provenance's digests of the source's files, made by the
+# format's own `source_files` (BLAKE3, read through a buffer: as the bag and ROS 2 imports
+# hash in their thread; the tub's images, which its import hashes as it reads them, are read
+# again here), to tell the share of the import's CPU that hashing takes.
+_HASH = (
+    _PRELUDE
+    + """
+from atn_data.importers import discover, registry
+exec(sys.argv[3])  # the floor's libraries, loaded before the clock on every side
+(job,) = discover(Path(sys.argv[1]))
+importer = registry.get(job.format)  # its module loaded by `discover`, before the clock
+settle()
+c0 = cpu_s(); t0 = time.perf_counter()
+importer.source_files(job)
+report(0, t0, c0)
 """
 )
 
@@ -333,13 +353,14 @@ def make(kind: str, root: Path, frames: int) -> Path:
     return root / "shards"
 
 
-def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, list, list]:
-    """The import's and the floor's runs (and the peer's, where the kind has one), `repeat`
-    rounds, the order of the sides turning each round: the median time and CPU of each side,
-    its highest peak RSS, and each round's (wall, CPU) ratios of the import to the floor and to
-    the peer. A round's runs are seconds apart, so the machine's drift from one minute to the
-    next (half the speed on a shared VM) moves them alike; the ratios are judged round by
-    round."""
+def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, list, list, list]:
+    """The import's and the floor's runs (and the peer's, where the kind has one; the sources'
+    hash, for an import), `repeat` rounds, the order of the sides turning each round: the
+    median time and CPU of each side, its highest peak RSS, each round's (wall, CPU) ratios of
+    the import to the floor and to the peer, and each round's CPU ratio of the import to the
+    floor plus the hash. A round's runs are seconds apart, so the machine's drift from one
+    minute to the next (half the speed on a shared VM) moves them alike; the ratios are judged
+    round by round."""
     code = _EXPORT if kind == "export" else _IMPORT
     target = out / "ds" if kind == "export" else out
     floor = _FLOOR.format(imports=_FLOOR_IMPORTS[kind], body=_FLOORS[kind])
@@ -352,16 +373,21 @@ def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, 
         peer = _FLOOR.format(imports=imports, body=_PEERS[kind])
         out.mkdir(parents=True, exist_ok=True)
         sides.append(lambda: _run(peer, str(src), str(out / "peer.mcap")))
+    if kind != "export":
+        sides.append(lambda: _run(_HASH, str(src), "", _FLOOR_IMPORTS[kind]))
     runs: list[list[dict]] = [[] for _ in sides]
     for k in range(repeat):
         order = list(range(len(sides)))
         for i in order[k % len(order) :] + order[: k % len(order)]:
             runs[i].append(sides[i]())
     floors = [_ratios(a, b) for a, b in zip(runs[0], runs[1], strict=True)]
-    peers = (
-        [_ratios(a, b) for a, b in zip(runs[0], runs[-1], strict=True)] if kind in _PEERS else []
-    )
-    return _median(runs[0]), _median(runs[1]), floors, peers
+    peers = [_ratios(a, b) for a, b in zip(runs[0], runs[2], strict=True)] if kind in _PEERS else []
+    hashed = []
+    if kind != "export":  # CPU per frame: the import's over the floor's plus the hash's
+        for imp, floor, digest in zip(runs[0], runs[1], runs[-1], strict=True):
+            floor_cpu = floor["cpu_s"] / floor["frames"] + digest["cpu_s"] / imp["frames"]
+            hashed.append(imp["cpu_s"] / imp["frames"] / floor_cpu)
+    return _median(runs[0]), _median(runs[1]), floors, peers, hashed
 
 
 def _ratios(imp: dict, floor: dict) -> tuple[float, float]:
@@ -412,7 +438,7 @@ def main() -> None:
             for frames in (sizes[kind] // 2, sizes[kind]):
                 base = Path(tmp) / f"{kind}-{frames}"
                 src = make(kind, base / "src", frames)
-                imp, floor, rounds, peers = _measure(kind, src, base / "out", args.repeat)
+                imp, floor, rounds, peers, hashed = _measure(kind, src, base / "out", args.repeat)
                 if imp["frames"] != floor["frames"]:
                     print(
                         f"{kind}: the import kept {imp['frames']} frames, the floor read "
@@ -432,6 +458,7 @@ def main() -> None:
                 if peers:
                     peer_wall = statistics.median(p[0] for p in peers)
                     peer_cpu = statistics.median(p[1] for p in peers)
+                hash_cpu = statistics.median(hashed) if hashed else None
             growth = rss[1] / rss[0]
             ok = wall >= TARGET_WALL and cpu <= TARGET_CPU and growth <= TARGET_RSS_GROWTH
             verdicts.append(
@@ -443,6 +470,11 @@ def main() -> None:
                 verdicts.append(
                     f"{'':10}       against the floor + the stock mcap Writer (not a target): "
                     f"wall {peer_wall:.2f}x, CPU per frame {peer_cpu:.2f}x"
+                )
+            if hash_cpu is not None:
+                verdicts.append(
+                    f"{'':10}       against the floor + BLAKE3 of its sources (not a target): "
+                    f"CPU per frame {hash_cpu:.2f}x"
                 )
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind] // 2}", ignore_errors=True)
             shutil.rmtree(Path(tmp) / f"{kind}-{sizes[kind]}", ignore_errors=True)
