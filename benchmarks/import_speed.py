@@ -2,7 +2,10 @@
 
 The floor is what any importer must do: read the frames from the HDF5 file and JPEG-encode them
 with OpenCV, nothing else. Each side runs in its own process so its peak RSS is its own; the
-import also runs on a clip half as long to show that memory is flat in clip length.
+import also runs on a clip half as long to show that memory is flat in clip length. For
+comparison, not as targets: the floor with X mapped as the import maps it, the floor's work in
+two halves run side by side (on a shared VM two busy processes may each run slower than one
+alone), the output's write and the sources' hash on their own.
 
     .venv/bin/python benchmarks/import_speed.py [--frames 5000] [--repeat 3]
 """
@@ -105,9 +108,11 @@ sys.path.insert(0, sys.argv[2])
 from memory import peak_rss_mb
 from settle import settle
 path, mapped = sys.argv[1], sys.argv[3] == "mapped"
+part, parts = map(int, (sys.argv[4] if len(sys.argv) > 4 else "0/1").split("/"))
 def slices(f, X):  # X 128 frames at a time: read by h5py, or views of a map of the file
-    for a in range(0, X.shape[0], 128):
-        b = min(a + 128, X.shape[0])
+    lo, hi = X.shape[0] * part // parts, X.shape[0] * (part + 1) // parts  # this part's frames
+    for a in range(lo, hi, 128):
+        b = min(a + 128, hi)
         if not mapped:
             yield X[a:b]
             continue
@@ -313,6 +318,30 @@ def _print_stages(floor: dict, imp: dict) -> None:
     print(f"  import/floor, instrumented: {ratio:.2f}x")
 
 
+def _run_side_by_side(code: str, *args: str) -> dict:
+    """`code` twice at once, each on its half of the frames (its last argument `0/2`, `1/2`):
+    the floor's work split over two processes, as the import splits its encoding over two
+    workers, so that both pay what running two processes at once costs on this machine."""
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, *args, f"{k}/2"], stdout=subprocess.PIPE, text=True
+        )
+        for k in range(2)
+    ]
+    results = []
+    for proc in procs:
+        out = proc.stdout.read()
+        _, status, usage = os.wait4(proc.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise SystemExit(f"benchmark child exited {os.waitstatus_to_exitcode(status)}")
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    return {
+        "frames": sum(r["frames"] for r in results),
+        "seconds": max(r["seconds"] for r in results),
+        "section_cpu_s": sum(r["section_cpu_s"] for r in results),
+    }
+
+
 def _run_measured(code: str, *args: str) -> dict:
     """Run `code` in a fresh interpreter; its JSON line plus its own peak RSS (wait4)."""
     proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
@@ -354,12 +383,13 @@ def main() -> None:
         os.sync()  # the clips' pages written back now, not by the kernel while either side runs
         cam = next((long_clip / "camera").glob("*.h5"))
         sources = ",".join(str(next((long_clip / d).glob("*.h5"))) for d in ("camera", "log"))
-        floors, mapped_floors, imports, writes, hashes = [], [], [], [], []
+        floors, mapped_floors, imports, writes, hashes, pairs = [], [], [], [], [], []
         size = 0
         for k in range(args.repeat):
             floors.append(_run_measured(FLOOR, str(cam), HERE, "h5py"))
             mapped_floors.append(_run_measured(FLOOR, str(cam), HERE, "mapped"))
             hashes.append(_run_measured(HASH, sources, HERE))
+            pairs.append(_run_side_by_side(FLOOR, str(cam), HERE, "mapped"))
             if size:
                 writes.append(_run_measured(WRITE, str(tmp / f"write{k}.bin"), str(size)))
             imports.append(_run_measured(IMPORT, str(long_clip), str(tmp / "out"), HERE))
@@ -426,6 +456,16 @@ def main() -> None:
         f"provenance's digests (not in the floor): {hash_us:.0f} us of CPU per frame; "
         f"import/(floor + that hash) = {sec_import / (sec_floor + hash_us):.2f}x (for comparison "
         "only, not the target)"
+    )
+    pair_each = [r["section_cpu_s"] / r["frames"] * 1e6 for r in pairs]
+    pair_us = statistics.median(pair_each)
+    pair_fps = statistics.median(r["frames"] / r["seconds"] for r in pairs)
+    print(
+        f"floor (mapped) in two halves side by side, as the import's two workers run: "
+        f"{pair_us:.0f} us of CPU per frame (round by round: "
+        f"{', '.join(f'{us:.0f}' for us in pair_each)}), "
+        f"{pair_fps:.0f} frames/s; import/that = {sec_import / pair_us:.2f}x CPU, "
+        f"{fps_import / pair_fps:.2f}x frames/s (for comparison only, not the target)"
     )
     mapped_us = mapped_floor["section_cpu_s"] / mapped_floor["frames"] * 1e6
     print(
