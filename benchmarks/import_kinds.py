@@ -13,11 +13,11 @@ export: read each frame's JPEG from the shards, decode it, encode every camera w
 the export's codec and settings. Imports also hash their sources for the provenance and write
 MCAP; the floors do not. For the kinds whose messages pass through (bag, donkey, ros2) a peer
 runs too, for comparison and not as the target: the floor plus writing every message it read,
-as it read it, with the mcap library's stock Writer. For every import, the CPU of the
-provenance's hash (the format's `source_files`) is measured too, and the import's CPU shown
-against the floor's plus that (not a target either). Every run is a process of its own (its
-peak RSS its own); each kind runs at half its size and at its size, to show that memory stays
-flat in a clip's length.
+as it read it, with the mcap library's stock Writer. For every import but the tub's (which
+hashes each image as it reads it), the CPU of the provenance's hash (the format's
+`source_files`) is measured too, and the import's CPU shown against the floor's plus that (not
+a target either). Every run is a process of its own (its peak RSS its own); each kind runs at
+half its size and at its size, to show that memory stays flat in a clip's length.
 
 Default sizes (front frames) and the sizes real ones have: a comma2k19 segment is 1,200 (60 s
 at 20 Hz); a Challenge 2 bag 4,400 (HMB_1) to 15,000 (HMB_6), 33,808 all bags together, here
@@ -102,9 +102,10 @@ report(r.frames, t0, c0)
 )
 
 # Not a floor's work either: the provenance's digests of the source's files, made by the
-# format's own `source_files` (BLAKE3, read through a buffer: as the bag and ROS 2 imports
-# hash in their thread; the tub's images, which its import hashes as it reads them, are read
-# again here), to tell the share of the import's CPU that hashing takes.
+# format's own `source_files` (BLAKE3, read through a buffer, as the bag and ROS 2 imports hash
+# in their thread), to tell the share of the import's CPU that hashing takes. Not for the tub:
+# its import hashes each image as it reads it, where `source_files` would read them again.
+_HASHED = ("comma2k19", "bag", "ros2", "lerobot")
 _HASH = (
     _PRELUDE
     + """
@@ -373,7 +374,7 @@ def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, 
         peer = _FLOOR.format(imports=imports, body=_PEERS[kind])
         out.mkdir(parents=True, exist_ok=True)
         sides.append(lambda: _run(peer, str(src), str(out / "peer.mcap")))
-    if kind != "export":
+    if kind in _HASHED:
         sides.append(lambda: _run(_HASH, str(src), "", _FLOOR_IMPORTS[kind]))
     runs: list[list[dict]] = [[] for _ in sides]
     for k in range(repeat):
@@ -383,7 +384,7 @@ def _measure(kind: str, src: Path, out: Path, repeat: int) -> tuple[dict, dict, 
     floors = [_ratios(a, b) for a, b in zip(runs[0], runs[1], strict=True)]
     peers = [_ratios(a, b) for a, b in zip(runs[0], runs[2], strict=True)] if kind in _PEERS else []
     hashed = []
-    if kind != "export":  # CPU per frame: the import's over the floor's plus the hash's
+    if kind in _HASHED:  # CPU per frame: the import's over the floor's plus the hash's
         for imp, floor, digest in zip(runs[0], runs[1], runs[-1], strict=True):
             floor_cpu = floor["cpu_s"] / floor["frames"] + digest["cpu_s"] / imp["frames"]
             hashed.append(imp["cpu_s"] / imp["frames"] / floor_cpu)
