@@ -213,6 +213,9 @@ def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 stages = {"read X (h5py)": 0.0, "merge planes + JPEG encode": 0.0}; n = 0
+sys.path.insert(0, sys.argv[2])
+from settle import settle
+settle()  # else the spin of OpenCV's OpenBLAS thread after `import cv2` counts in the stages
 start = cpu()
 with h5py.File(sys.argv[1], "r") as h5:
     X = h5["X"]
@@ -222,6 +225,7 @@ with h5py.File(sys.argv[1], "r") as h5:
             c = cpu(); bgr = cv2.merge((img[2], img[1], img[0]))
             cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
             stages["merge planes + JPEG encode"] += cpu() - c; n += 1
+        del img, chunk  # as the timed floor: the next block may reuse this one's memory
 stages["loop and rest"] = cpu() - start - sum(stages.values())
 print(json.dumps({"frames": n, "stages": stages, "rss_mb": 0}))
 """
@@ -269,6 +273,9 @@ comma._plan_block = in_main("read log + plan blocks", comma._plan_block)
 comma._write_block = in_main("write records (payloads, MCAP, file)", comma._write_block)
 layout.RecordingWriter.__exit__ = in_main("finish MCAP + fsync", layout.RecordingWriter.__exit__)
 (job,) = discover(Path(sys.argv[1]))
+sys.path.insert(0, sys.argv[4])
+from settle import settle
+settle()  # as the floor's: the libraries' start-up threads idle first
 c, w = cpu(), cpu(resource.RUSAGE_CHILDREN)
 r = run_job(job, Path(sys.argv[2]), ImportOptions(), overwrite=True)
 own, workers = cpu() - c, cpu(resource.RUSAGE_CHILDREN) - w
@@ -279,10 +286,10 @@ print(json.dumps({"frames": r.frames, "main": main, "own": own, "workers": worke
 
 def _staged(cam: Path, clip: Path, out: Path, tmp: Path) -> tuple[dict, dict]:
     """Per-stage CPU seconds of one instrumented run of each side (see STAGED_FLOOR)."""
-    floor = _run_measured(STAGED_FLOOR, str(cam))
+    floor = _run_measured(STAGED_FLOOR, str(cam), HERE)
     tally = tmp / "tally"
     tally.mkdir()
-    imp = _run_measured(STAGED_IMPORT, str(clip), str(out), str(tally))
+    imp = _run_measured(STAGED_IMPORT, str(clip), str(out), str(tally), HERE)
     done: dict[str, float] = {}
     for path in tally.iterdir():  # one file per worker: its stages' totals
         for name, seconds in json.loads(path.read_text()).items():
