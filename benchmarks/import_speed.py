@@ -338,9 +338,9 @@ def _run_side_by_side(code: str, *args: str) -> dict:
     results = []
     for proc in procs:
         out = proc.stdout.read()
-        _, status, usage = os.wait4(proc.pid, 0)
-        if os.waitstatus_to_exitcode(status) != 0:
-            raise SystemExit(f"benchmark child exited {os.waitstatus_to_exitcode(status)}")
+        rc = os.waitstatus_to_exitcode(os.wait4(proc.pid, 0)[1])
+        if rc != 0:
+            raise SystemExit(f"benchmark child exited {rc}")
         results.append(json.loads(out.strip().splitlines()[-1]))
     return {
         "frames": sum(r["frames"] for r in results),
