@@ -28,9 +28,11 @@ from tests.fixtures.recordings import Phase, write_no_camera, write_udacity
 from tests.fixtures.sources import write_comma_clip, write_udacity_recording
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def local_ray():
-    """One local Ray instance of 2 CPUs for the session (ray_session uses it as it is)."""
+    """One local Ray instance of 2 CPUs for this module (ray_session uses it as it is), shut
+    down when the module ends: its driver threads (print_logs, listen_error_messages) print
+    into sys.stderr, which a later test's capture would take for that test's output."""
     ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
     yield
     ray.shutdown()

@@ -12,7 +12,8 @@ def test_other_options_into_an_earlier_result_is_one_line_exit_2(tmp_path, run_c
     assert run_cli("-q", "curate", tmp_path / "rec", "--out", out).code == 0  # same again
     r = run_cli("-q", "curate", tmp_path / "rec", "--out", out, "--balance", "bins")
     assert r.code == 2 and "Traceback" not in r.err
-    (line,) = r.err.strip().splitlines()
-    assert line.startswith(f"error: {out}: ") and "--overwrite" in line
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1, r.err  # the whole of stderr, should another line come
+    assert lines[0].startswith(f"error: {out}: ") and "--overwrite" in lines[0]
     r = run_cli("-q", "curate", tmp_path / "rec", "--out", out, "--balance", "bins", "--overwrite")
     assert r.code == 0, r.err
