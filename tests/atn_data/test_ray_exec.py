@@ -31,9 +31,12 @@ from tests.fixtures.sources import write_comma_clip, write_udacity_recording
 @pytest.fixture(scope="module")
 def local_ray():
     """One local Ray instance of 2 CPUs for this module (ray_session uses it as it is), shut
-    down when the module ends: its driver threads (print_logs, listen_error_messages) print
-    into sys.stderr, which a later test's capture would take for that test's output."""
-    ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
+    down when the module ends. Its workers' output is not sent to this process: Ray's thread
+    that prints it writes into sys.stderr, which the test running at the time captures as its
+    own (and which dies on the test that hides `ray`)."""
+    ray.init(
+        num_cpus=2, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False
+    )
     yield
     ray.shutdown()
 
