@@ -329,19 +329,8 @@ def _run_side_by_side(code: str, *args: str) -> dict:
     """`code` twice at once, each on its half of the frames (its last argument `0/2`, `1/2`):
     the floor's work split over two processes, as the import splits its encoding over two
     workers, so that both pay what running two processes at once costs on this machine."""
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", code, *args, f"{k}/2"], stdout=subprocess.PIPE, text=True
-        )
-        for k in range(2)
-    ]
-    results = []
-    for proc in procs:
-        out = proc.stdout.read()
-        rc = os.waitstatus_to_exitcode(os.wait4(proc.pid, 0)[1])
-        if rc != 0:
-            raise SystemExit(f"benchmark child exited {rc}")
-        results.append(json.loads(out.strip().splitlines()[-1]))
+    procs = [_start(code, *args, f"{k}/2") for k in range(2)]
+    results = [_finish(proc) for proc in procs]
     return {
         "frames": sum(r["frames"] for r in results),
         "seconds": max(r["seconds"] for r in results),
@@ -351,7 +340,15 @@ def _run_side_by_side(code: str, *args: str) -> dict:
 
 def _run_measured(code: str, *args: str) -> dict:
     """Run `code` in a fresh interpreter; its JSON line plus its own peak RSS (wait4)."""
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
+    return _finish(_start(code, *args))
+
+
+def _start(code: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
+
+
+def _finish(proc: subprocess.Popen) -> dict:
+    """A started child's JSON line, its peak RSS and its CPU (wait4), once it has exited."""
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)

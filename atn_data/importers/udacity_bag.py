@@ -258,7 +258,12 @@ def _stamp_ns(msg: object, bag_ns: int) -> int:
     stamp = getattr(header, "stamp", None)
     if stamp is None:
         return bag_ns
-    ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return _stamp_or(stamp.sec, stamp.nanosec, bag_ns)
+
+
+def _stamp_or(sec: int, nanosec: int, bag_ns: int) -> int:
+    """A header stamp as ns, or the bag's time where the stamp is unset (zero)."""
+    ns = int(sec) * 1_000_000_000 + int(nanosec)
     return ns if ns > 0 else bag_ns
 
 
@@ -382,8 +387,7 @@ def _signal(
     if got is not None:
         if not fast.stamp:
             return bag_ns, [float(v) for v in got]
-        ns = int(got[0]) * 1_000_000_000 + int(got[1])
-        return (ns if ns > 0 else bag_ns), [float(v) for v in got[2:]]
+        return _stamp_or(got[0], got[1], bag_ns), [float(v) for v in got[2:]]
     msg = reader.deserialize(raw, conn, bag_ns)
     try:
         values = []
