@@ -259,12 +259,12 @@ def _import(job, segment, video, out_path, options, progress, paths, watch) -> I
     }
     values = {k: (s.at(times_s) if s is not None else None) for k, s in found.items()}
     values["position"] = _positions(segment, len(times_s))
-    hashes = BackgroundHash([], entries=lambda: _entries(segment, paths))
     frames = 0
     shape: list[tuple[int, int]] = []  # the first frame's (width, height) as decoded
     kept = _timed_frames(_decode(video), times_s, result, shape)
     encoded = computed_ahead(partial(_encoded, options=options), kept)
-    with RecordingWriter(out_path) as writer, closing(encoded):
+    hashes = BackgroundHash([], entries=lambda: _entries(segment, paths))
+    with hashes, RecordingWriter(out_path) as writer, closing(encoded):
         for i, t, data in encoded:
             writer.image(CAMERA_FRONT, t, data, options.image_format)
             _write_signals(writer, t, i, values, result)

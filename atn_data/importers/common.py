@@ -96,11 +96,13 @@ def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str
     process with SIGBUS, so `mapped` is only for a worker process whose death the importer
     reads as a changed source (`SourceWatch`); a read just ends early."""
     h = blake3.blake3()
+    stop = getattr(_hashing, "stop", None)  # set where a BackgroundHash runs this
     fd = open_source(path, root)
     try:
         size = os.fstat(fd).st_size
         if mapped:
             for offset in range(0, size, HASH_WINDOW):
+                _check_stop(stop)
                 length = min(HASH_WINDOW, size - offset)
                 with mmap.mmap(fd, length, access=mmap.ACCESS_READ, offset=offset) as window:
                     window.madvise(mmap.MADV_SEQUENTIAL)
@@ -109,6 +111,7 @@ def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str
             buffer = bytearray(max(1, min(HASH_BLOCK, size)))
             view = memoryview(buffer)
             while n := os.readv(fd, [buffer]):
+                _check_stop(stop)
                 h.update(view[:n])
     finally:
         os.close(fd)
@@ -195,12 +198,28 @@ def _folder_states(folder: Path, names: Iterable[str] | None = None) -> dict[str
     return states
 
 
+class HashCancelled(Exception):
+    """The import a `BackgroundHash` hashed for ended without its digests."""
+
+
+HASH_THREAD = "provenance hash"  # a BackgroundHash's thread, by name
+# The calling thread's BackgroundHash stop event, if it runs one (`hash_file` looks at it).
+_hashing = threading.local()
+
+
+def _check_stop(stop: threading.Event | None) -> None:
+    if stop is not None and stop.is_set():
+        raise HashCancelled
+
+
 class BackgroundHash:
     """Digests of large source files computed in a thread while the import runs (blake3
     releases the GIL), so provenance costs no extra wall time. `entries` computes the
     provenance entries another way (a folder of images) instead of one per path. `result()`,
     which an importer asks for before it keeps its output, also checks that none of `paths`
-    changed since (`SourceWatch`): the digests and the frames are then of the same file."""
+    changed since (`SourceWatch`): the digests and the frames are then of the same file.
+    Use as a context manager: an import that fails stops its hash (within a block of
+    `hash_file`) instead of leaving it to read the sources on beside the next import."""
 
     def __init__(
         self,
@@ -214,10 +233,24 @@ class BackgroundHash:
         self._watch = SourceWatch(paths)
         self._result: list[dict[str, object]] | None = None
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name=HASH_THREAD)
         self._thread.start()
 
+    def __enter__(self) -> BackgroundHash:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.cancel()
+
+    def cancel(self) -> None:
+        """Stop hashing and wait for the thread to end: its digests are no longer wanted."""
+        self._stop.set()
+        self._thread.join()
+
     def _run(self) -> None:
+        _hashing.stop = self._stop
         try:
             if self._entries is not None:
                 self._result = self._entries()

@@ -362,14 +362,14 @@ def watched_files(tub: Path) -> list[Path]:
 
 def _import(job, tub, out_path, options, progress, result, watch, worker) -> ImportResult:
     manifest = read_manifest(tub)
-    hashes = BackgroundHash([], entries=lambda: table_entries(job))
     scale = options.donkey_max_angle_deg
     times: list[int] = []
     digests: dict[str, str] = {}
     modes: Counter = Counter()
     speed_key = next((k for k in SPEED_KEYS if k in manifest.inputs), None)
     timed = _timed(_records(tub, manifest, result), result, progress)
-    with RecordingWriter(out_path) as writer:
+    hashes = BackgroundHash([], entries=lambda: table_entries(job))
+    with hashes, RecordingWriter(out_path) as writer:
         rows = FrameRows(writer, CAMERA_FRONT, "road_wheel")
         for record, t, image in _with_images(timed, worker):
             if isinstance(image, str):

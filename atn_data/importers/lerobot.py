@@ -767,7 +767,6 @@ def import_lerobot(
     paths = _source_paths(ds, ep)
     for path in paths:
         _check(path, "video" if path.suffix == ".mp4" else "source file", ds.root)
-    hashes = BackgroundHash(paths, entries=lambda: [_entry(p, ds.root) for p in paths])
     cams = {name: topics.cameras[name].topic for name in ("front", "left", "right")
             if name in topics.cameras}  # fmt: skip
     videos: dict[str, _Video] = {}
@@ -779,7 +778,8 @@ def import_lerobot(
         state = _Written()
         rows = _rows(_batches(ds, ep, columns), topics, videos, state, result, progress)
         encoded = computed_ahead(partial(_encoded_row, options=options), rows)
-        with RecordingWriter(out_path) as writer, closing(encoded):
+        hashes = BackgroundHash(paths, entries=lambda: [_entry(p, ds.root) for p in paths])
+        with hashes, RecordingWriter(out_path) as writer, closing(encoded):
             for t, batch, i, images in encoded:
                 for name, data in images.items():
                     writer.image(CAMERA_TOPICS[name], t, data, options.image_format)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import Counter
+from contextlib import ExitStack
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -444,14 +445,19 @@ def import_ros2(
         bag.check_one_type({*roles.cameras.values(), *(s.topic for s in roles.signals.values())})
         total = sum(bag.counts.values())
         read = 0
-        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
+        with (
+            DecodeCheck() as check,
+            RecordingWriter(out_path, direct=True) as writer,
+            ExitStack() as hashing,  # a failed import stops its hash
+        ):
             run = _Run(bag, roles, writer, options, result, check)
             conns = bag.connections(run.topics())
             events = partial(_events, bag, conns, run.cameras(), options)
             # the reader forked before the hash's thread starts; from then on only it reads
             with ReadAhead(events) as ahead:
                 files = bag.files
-                hashes = BackgroundHash(files, entries=lambda: source_entries(bag_path, files))
+                entries = partial(source_entries, bag_path, files)
+                hashes = hashing.enter_context(BackgroundHash(files, entries=entries))
                 for index, log_ns, item in ahead:
                     run.message(conns[index], log_ns, item)
                     read += 1

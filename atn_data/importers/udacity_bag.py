@@ -18,7 +18,7 @@ import math
 import os
 from collections import Counter
 from collections.abc import Iterator
-from contextlib import contextmanager, suppress
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -323,10 +323,14 @@ def _import_bag(job, out_path, options, progress) -> ImportResult:
         events = partial(_events, reader, wanted, topics, options)
         read_as = {c.topic: c.msgtype for c in wanted}
         fast = {topic: _field_reader(reader, read_as.get(topic), topic) for topic in _FIELDS}
-        with DecodeCheck() as check, RecordingWriter(out_path, direct=True) as writer:
+        with (
+            DecodeCheck() as check,
+            RecordingWriter(out_path, direct=True) as writer,
+            ExitStack() as hashing,  # a failed import stops its hash
+        ):
             # the reader forked before the hash's thread starts; from then on only it reads
             with ReadAhead(events) as ahead:
-                hashes = BackgroundHash([bag])
+                hashes = hashing.enter_context(BackgroundHash([bag]))
                 for index, bag_ns, item in ahead:
                     if progress:
                         progress(1)

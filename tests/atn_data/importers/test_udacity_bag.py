@@ -8,6 +8,7 @@ import math
 import os
 import random
 import shutil
+import threading
 import tracemalloc
 
 import blake3
@@ -235,6 +236,53 @@ def test_background_hash_names_a_source_changed_meanwhile(tmp_path):
         f.write(b"more")
     with pytest.raises(ChangedSourceError, match=r"\(1000 bytes, now 1004\)"):
         hashes.result()
+
+
+def _hash_threads() -> list[threading.Thread]:
+    from atn_data.importers.common import HASH_THREAD
+
+    return [t for t in threading.enumerate() if t.name == HASH_THREAD]
+
+
+def test_a_background_hash_left_by_an_error_stops_within_a_block(tmp_path):
+    from atn_data.importers.common import BackgroundHash, hash_file
+
+    src = tmp_path / "a.bin"
+    src.write_bytes(b"x" * (4 << 20))
+    done: list[str] = []
+    started = threading.Event()
+
+    def many() -> list[dict[str, object]]:
+        for _ in range(10_000):  # minutes of hashing, left alone
+            done.append(hash_file(src))
+            started.set()
+        return []
+
+    with pytest.raises(RuntimeError, match="the import failed"), BackgroundHash([], entries=many):
+        started.wait(60)
+        raise RuntimeError("the import failed")
+    assert not _hash_threads()
+    assert 1 <= len(done) < 10_000
+
+
+def test_a_failed_bag_import_leaves_no_hash_running(bag, tmp_path, monkeypatch):
+    from atn_data.importers import common, udacity_bag
+
+    entry = common.source_file_entry
+
+    def slow_entry(path, *args, **kwargs):  # a bag a thousand times its size, to hash
+        for _ in range(1000):
+            common.hash_file(path)
+        return entry(path, *args, **kwargs)
+
+    def fail(*args, **kwargs):
+        raise BadFieldError(bag[0], "a steering report that does not parse")
+
+    monkeypatch.setattr(common, "source_file_entry", slow_entry)
+    monkeypatch.setattr(udacity_bag, "_write_steering", fail)
+    with pytest.raises(BadFieldError, match="does not parse"):
+        _import(bag[0], tmp_path / "out")
+    assert not _hash_threads()
 
 
 @pytest.mark.parametrize(
