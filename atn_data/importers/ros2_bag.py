@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePath
 
 from atn_data.errors import AtnDataError, BadFieldError, BadInputError, UnsafePathError
+from atn_data.importers import rosbags_mcap
 from atn_data.importers.common import SourceWatch, hash_file, open_source, read_source
 from atn_data.layout import HASH_ALGORITHM
 from atn_data.ros2_detect import (
@@ -162,7 +163,7 @@ class CheckedBag:
         log-time order; a log time that is no integer of nanoseconds since the epoch (a
         damaged storage) is refused."""
         with self.guard("damaged ROS 2 bag"):
-            it = self.reader.messages(connections=conns) if conns else iter(())
+            it = self._messages(conns) if conns else iter(())
         while True:
             try:
                 item = next(it)
@@ -181,6 +182,14 @@ class CheckedBag:
                     "not nanoseconds since the epoch (a damaged storage file)",
                 )
             yield item
+
+    def _messages(self, conns: list) -> Iterator[tuple[object, int, bytes]]:
+        """AnyReader's messages of `conns`; of a bag's one reader, that reader's own (AnyReader
+        merges its readers' by time: of one, the same messages, one generator further down)."""
+        readers = getattr(self.reader, "readers", None)
+        if isinstance(readers, list) and len(readers) == 1:
+            return readers[0].messages(connections=conns)
+        return self.reader.messages(connections=conns)
 
     def decode(self, conn, log_ns: int, raw: bytes) -> object:
         try:
@@ -325,6 +334,7 @@ def open_bag(bag: Path) -> Iterator[CheckedBag]:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
+    rosbags_mcap.install()
     files = storage_files(bag)
     watch = SourceWatch(files)
     for f in files:
