@@ -34,6 +34,7 @@ from atn_data.errors import (
     MissingSignalError,
     UnsafePathError,
 )
+from atn_data.importers import rosbags_ros1
 from atn_data.importers.common import (
     BackgroundHash,
     ImportJob,
@@ -164,6 +165,11 @@ def _checked_reader(path: Path):
             chunk = super().read_chunk()
             return chunk._replace(decompressor=partial(_bounded, chunk.decompressor))
 
+        def messages(self, connections=(), start=None, stop=None):
+            if rosbags_ros1.checked():  # the same messages, by offset in the chunks' bytes
+                return rosbags_ros1.messages(self, connections, start, stop)
+            return super().messages(connections, start, stop)
+
     return CheckedReader(path)
 
 
@@ -204,7 +210,8 @@ class CheckedBag:
 
     def messages(self, connections) -> Iterator[tuple]:
         """The messages of `connections` in bag order."""
-        it = self._reader.messages(connections=connections)
+        readers = self._reader.readers  # one, `_checked_reader`'s: read past AnyReader's merge
+        it = readers[0].messages(connections=connections)
         while True:
             item = self._damaged(lambda: next(it, None))
             if item is None:
