@@ -79,15 +79,30 @@ def _run_sequential(jobs: list[ImportJob], out: Path, options, overwrite: bool):
             try:  # every question asked of a source, its size too: a bad one is one line
                 if size := job_size(job):
                     bar.update(task, total=size)
-                results.append(
-                    run_job(job, out, options, overwrite, lambda n, t=task: bar.advance(t, n))
-                )
+                results.append(run_job(job, out, options, overwrite, _Ticks(bar, task)))
             except AtnDataError as exc:
                 bar.stop_task(task)
                 report_error(exc)
                 failed = True
             bar.update(task, completed=bar.tasks[task].total or 0)
     return results, failed
+
+
+class _Ticks:
+    """A job's progress (a unit per message or log row) on its bar, passed to rich `EVERY`
+    units at a time: rich's advance takes a lock and a timestamp, about as long as writing a
+    small message. The bar is set full when the job ends."""
+
+    EVERY = 256
+
+    def __init__(self, bar, task) -> None:
+        self._bar, self._task, self._held = bar, task, 0
+
+    def __call__(self, n: int) -> None:
+        self._held += n
+        if self._held >= self.EVERY:
+            self._bar.advance(self._task, self._held)
+            self._held = 0
 
 
 def _run_parallel(jobs: list[ImportJob], out: Path, options, overwrite: bool, workers: int):
