@@ -16,9 +16,29 @@ _ONE_BYTE_VARINTS = [bytes((i,)) for i in range(0x80)]
 
 
 def _varint(value: int) -> bytes:
-    """Protobuf's base-128 varint of an int64/uint64 (negatives as their 64-bit pattern)."""
+    """Protobuf's base-128 varint of an int64/uint64 (negatives as their 64-bit pattern). The
+    sizes a frame's header has (its length, its stamp's nanoseconds and seconds: 2-5 bytes)
+    are laid out at once, not a byte at a time."""
     if 0 <= value < 0x80:
         return _ONE_BYTE_VARINTS[value]
+    if 0 < value < 1 << 14:
+        return bytes((value & 0x7F | 0x80, value >> 7))
+    if 0 < value < 1 << 21:
+        return bytes((value & 0x7F | 0x80, value >> 7 & 0x7F | 0x80, value >> 14))
+    if 0 < value < 1 << 28:
+        return bytes(
+            (value & 0x7F | 0x80, value >> 7 & 0x7F | 0x80, value >> 14 & 0x7F | 0x80, value >> 21)
+        )
+    if 0 < value < 1 << 35:
+        return bytes(
+            (
+                value & 0x7F | 0x80,
+                value >> 7 & 0x7F | 0x80,
+                value >> 14 & 0x7F | 0x80,
+                value >> 21 & 0x7F | 0x80,
+                value >> 28,
+            )
+        )
     value &= 0xFFFF_FFFF_FFFF_FFFF
     out = bytearray()
     while value > 0x7F:

@@ -49,3 +49,16 @@ def test_image_heads_are_the_heads_of_image_parts():
     assert heads == want
     assert image_heads(np.array([], dtype=np.int64), np.array([], dtype=np.int64)) == []
     assert image_tail("jpeg", "front") == image_parts(T0, b"x", "jpeg", "front")[2]
+
+
+def test_every_varint_length_of_a_stamp_and_a_size_is_what_protobuf_writes():
+    edges = [2**k + d for k in (7, 14, 21, 28, 35) for d in (-1, 0, 1)]  # seconds: to 9999
+    data = b"\xff" * (2**21 + 1)
+    for seconds in edges:
+        for nanos in [e for e in edges if e < 10**9]:
+            t = seconds * 10**9 + nanos
+            for size in (127, 128, 16_383, 16_384, 2**21 - 1, 2**21):
+                msg = CompressedImage(data=data[:size], format="jpeg", frame_id="front")
+                msg.timestamp.FromNanoseconds(t)
+                head = image_parts(t, data[:size], "jpeg", "front")[0]
+                assert msg.SerializeToString().startswith(head), (t, size)
