@@ -40,6 +40,8 @@ class _Block:
     size: int
     codes: str
     slots: tuple[int, ...]
+    offsets: tuple[int, ...] = ()  # each wanted field's offset in the block, and its code
+    fields: str = ""
 
 
 class FieldReader:
@@ -49,6 +51,7 @@ class FieldReader:
 
     def __init__(self, segments: list, wanted: int, stamp: str, ros1: bool) -> None:
         self._wanted, self.stamp, self._ros1 = wanted, stamp, ros1
+        self._last: _Laid | None = None  # the layout of the last message read
         self._plans = {
             end: [seg if seg is _STRING else _compiled(seg, end) for seg in segments]
             for end in "<>"
@@ -78,6 +81,18 @@ class FieldReader:
     def read(self, raw: bytes) -> list | None:
         """The stamp's seconds and nanoseconds (where it has one) and the fields' values, in
         order; None where `raw` is not one message of this layout, whole."""
+        layout = self._last
+        if layout is not None:
+            got = layout.read(raw)
+            if got is not None:
+                return got
+        got, layout = self._walk(raw)
+        if layout is not None:
+            self._last = layout
+        return got
+
+    def _walk(self, raw: bytes) -> tuple[list | None, _Laid | None]:
+        """`read` segment by segment, and the message's layout (`_Laid`) where it is read."""
         if self._ros1:
             plan, end, base = self._plans["<"], "<", 0
         elif raw[:2] == b"\x00\x01":
@@ -85,9 +100,12 @@ class FieldReader:
         elif raw[:2] == b"\x00\x00":
             plan, end, base = self._plans[">"], ">", 4
         else:
-            return None
+            return None, None
         values: list = [None] * self._wanted
-        pos, size, cdr = 0, len(raw) - base, not self._ros1
+        pos, size, cdr = 0, len(raw), not self._ros1
+        size -= base
+        strings: list[tuple[int, int, bytes]] = []
+        fields: list[tuple[int, str, int]] = []
         try:
             for seg in plan:
                 if seg is _STRING:
@@ -96,30 +114,74 @@ class FieldReader:
                     length = _U32[end].unpack_from(raw, base + pos)[0]
                     stop = pos + 4 + length
                     if stop > size or (cdr and (length < 1 or raw[base + stop - 1] != 0)):
-                        return None
-                    raw[base + pos + 4 : base + stop - cdr].decode()  # as rosbags: UTF-8
+                        return None, None
+                    text = raw[base + pos + 4 : base + stop - cdr]
+                    text.decode()  # as rosbags: UTF-8
+                    strings.append((base + pos, length, text))
                     pos = stop
                     continue
-                align, length, unpack, slots = seg
+                align, length, unpack, slots, wanted = seg
                 pos = (pos + align - 1) & -align
                 if pos + length > size:
-                    return None
+                    return None, None
                 if slots:
                     for slot, value in zip(slots, unpack(raw, base + pos), strict=True):
                         values[slot] = value
+                    fields += [(base + pos + at, code, slot) for at, code, slot in wanted]
                 pos += length
         except (struct.error, UnicodeDecodeError):
-            return None
+            return None, None
         # what rosbags refuses as a size mismatch: more than CDR's padding left over, or in
         # ROS 1 any byte at all
         if (pos + 3 < size) if cdr else (pos != size):
+            return None, None
+        return values, _Laid(raw[:base], len(raw), end, cdr, strings, fields, self._wanted)
+
+
+class _Laid:
+    """Where one message's wanted fields lay: a message of the same size, header and string
+    lengths lays them there too (the walk's every offset follows from those), so its fields
+    are read with one unpack. Each string is still checked as the walk checks it (its NUL in
+    CDR, its UTF-8), the bytes last seen at its place taken as read."""
+
+    def __init__(self, head, size, end, cdr, strings, fields, wanted) -> None:
+        self.head, self.size, self.cdr, self.wanted = head, size, cdr, wanted
+        self.u32 = _U32[end].unpack_from
+        self.strings = [[at, length, text] for at, length, text in strings]
+        fmt, read_to = end, 0
+        for at, code, _ in sorted(fields):
+            fmt += f"{at - read_to}x{code}" if at > read_to else code
+            read_to = at + struct.calcsize(code)
+        self.unpack = struct.Struct(fmt).unpack_from
+        self.slots = [slot for _, _, slot in sorted(fields)]
+
+    def read(self, raw: bytes) -> list | None:
+        if len(raw) != self.size or raw[: len(self.head)] != self.head:
             return None
+        for string in self.strings:
+            at, length, text = string
+            if self.u32(raw, at)[0] != length:
+                return None
+            stop = at + 4 + length
+            if self.cdr and raw[stop - 1] != 0:
+                return None
+            now = raw[at + 4 : stop - self.cdr]
+            if now != text:
+                try:
+                    now.decode()
+                except UnicodeDecodeError:
+                    return None
+                string[2] = now
+        values: list = [None] * self.wanted
+        for slot, value in zip(self.slots, self.unpack(raw, 0), strict=True):
+            values[slot] = value
         return values
 
 
 def _compiled(block: _Block, end: str) -> tuple:
     unpack = struct.Struct(end + block.codes).unpack_from if block.slots else None
-    return block.align, block.size, unpack, block.slots
+    wanted = tuple(zip(block.offsets, block.fields, block.slots, strict=True))
+    return block.align, block.size, unpack, block.slots, wanted
 
 
 def _stamp_path(msgtype: str, fielddefs: dict) -> list[str]:
@@ -203,6 +265,8 @@ class _Open:
     codes: str = ""
     read_to: int = 0
     slots: list[int] = field(default_factory=list)
+    offsets: list[int] = field(default_factory=list)
+    fields: str = ""
 
     def add(self, align: int, code: str, count: int, slot: int | None) -> None:
         width = struct.calcsize(code)
@@ -211,11 +275,14 @@ class _Open:
             gap = offset - self.read_to
             self.codes += f"{gap}x{code}" if gap else code
             self.slots.append(slot)
+            self.offsets.append(offset)
+            self.fields += code
             self.read_to = offset + width
         self.size = offset + width * count
 
     def closed(self) -> _Block:
-        return _Block(self.align, self.size, self.codes, tuple(self.slots))
+        slots, offsets = tuple(self.slots), tuple(self.offsets)
+        return _Block(self.align, self.size, self.codes, slots, offsets, self.fields)
 
 
 def _segments(leaves: list, slot_of: dict[str, int], aligned: bool) -> list:

@@ -192,3 +192,35 @@ def test_a_ros1_frame_id_not_utf8_is_left_to_rosbags(ros1_store):
     assert reader.read(damaged) is None
     with pytest.raises(Exception):  # noqa: B017 - rosbags' own error, any
         ros1_store.deserialize_ros1(damaged, typ)
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_a_reader_that_has_read_others_answers_as_a_new_one(store, ros1_store, ros1):
+    """Messages read one after another (the layout of the last one kept and tried first) get
+    the answers a reader reading each first gets: same sizes with other strings, strings not
+    UTF-8, terminators gone, other byte orders, other sizes."""
+    use = ros1_store if ros1 else store
+    typ = "sensor_msgs/msg/Imu"
+    fields = (ROS1_CASES if ros1 else CASES)[typ]
+    kept = FieldReader.build(typ, fields, use.fielddefs, ros1=ros1)
+    rng = random.Random(f"kept {ros1}")
+    answered = 0
+    for _ in range(400):
+        msg = _message(use, typ, rng)
+        msg.header.frame_id = rng.choice(["imu", "gps", "imü", "base_link"])
+        if ros1:
+            raw = bytearray(use.serialize_ros1(msg, typ))
+        else:
+            raw = bytearray(use.serialize_cdr(msg, typ, little_endian=rng.random() < 0.8))
+        at = raw.index(msg.header.frame_id.encode())
+        damage = rng.random()
+        if damage < 0.1:
+            raw[at] = 0xFF  # not UTF-8
+        elif damage < 0.2 and not ros1:
+            raw[at + len(msg.header.frame_id.encode())] = 0x21  # no terminator
+        elif damage < 0.25:
+            raw = raw[:-1]
+        got = kept.read(bytes(raw))
+        assert got == FieldReader.build(typ, fields, use.fielddefs, ros1=ros1).read(bytes(raw))
+        answered += got is not None
+    assert 250 < answered < 400
