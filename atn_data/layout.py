@@ -164,6 +164,14 @@ def _num(value: float | None) -> str:
     return repr(value) if math.isfinite(value) else "null"
 
 
+def _num_bytes(value: float | None) -> bytes:
+    """`_num` as ASCII bytes (a float's repr is ASCII)."""
+    if value is None:
+        return b"null"
+    value = float(value)
+    return b"%r" % value if math.isfinite(value) else b"null"
+
+
 def _num_texts(values: Sequence[float | None] | np.ndarray | None, n: int) -> list[str]:
     """`_num` of each of `n` values at once (None: all null)."""
     if values is None:
@@ -262,6 +270,7 @@ def steering_template(frame: str) -> tuple[bytes, int]:
 # `kinematics_payloads` and `controls_payloads` as `%b` templates of their fields, in order.
 KINEMATICS_TEMPLATE = _bytes_template(_KINEMATICS_JSON, 5)
 CONTROLS_TEMPLATE = _bytes_template(_CONTROLS_JSON, 2)
+_STEERING_TEMPLATES = {f: steering_template(f)[0] for f in ("steering_wheel", "road_wheel")}
 
 
 def encode_json(obj: dict[str, Any]) -> bytes:
@@ -474,9 +483,10 @@ class RecordingWriter:
     # and `write_many` writes the batch.
 
     def steering(self, log_time_ns: int, angle_deg: float | None, frame: str) -> None:
-        _check_frame(frame)
-        payload = _STEERING_JSON.format(_num(angle_deg), frame)
-        self.write_raw(STEERING, log_time_ns, payload.encode())
+        template = _STEERING_TEMPLATES.get(frame)
+        if template is None:
+            _check_frame(frame)
+        self._typed(STEERING, log_time_ns, template % _num_bytes(angle_deg))
 
     def kinematics(
         self,
@@ -489,8 +499,8 @@ class RecordingWriter:
     ) -> None:
         """Kinematics fields of the schema; any not given is null."""
         values = (speed_mps, accel_mps2, heading_deg, curb_distance_m, yaw_rate_dps)
-        payload = _KINEMATICS_JSON.format(*map(_num, values))
-        self.write_raw(KINEMATICS, log_time_ns, payload.encode())
+        payload = KINEMATICS_TEMPLATE[0] % tuple(map(_num_bytes, values))
+        self._typed(KINEMATICS, log_time_ns, payload)
 
     def position(
         self,
@@ -508,8 +518,19 @@ class RecordingWriter:
         self.write_raw(POSITION, log_time_ns, payload.encode())
 
     def controls(self, log_time_ns: int, throttle: float | None, brake: float | None) -> None:
-        payload = _CONTROLS_JSON.format(_num(throttle), _num(brake))
-        self.write_raw(CONTROLS, log_time_ns, payload.encode())
+        payload = CONTROLS_TEMPLATE[0] % (_num_bytes(throttle), _num_bytes(brake))
+        self._typed(CONTROLS, log_time_ns, payload)
+
+    def _typed(self, topic: str, log_time_ns: int, payload: bytes) -> None:
+        """`write_raw` of a topic of the layout's own (no check of its name): held for the
+        next batch where a ChunkWriter works."""
+        if self._chunks is None:
+            self.write_raw(topic, log_time_ns, payload)
+            return
+        self._pending.append((topic, int(log_time_ns), payload))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        if len(self._pending) >= PENDING_MESSAGES:
+            self._flush()
 
     def model_steering(
         self,

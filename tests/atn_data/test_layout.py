@@ -179,3 +179,35 @@ def test_write_many_takes_payloads_in_parts(tmp_path, monkeypatch, fast, chunk_s
     assert b"".join(image_parts(t, memoryview(frame), "jpeg", "front")) == (
         encode_image(t, frame, "jpeg", "front")
     )
+
+
+def test_the_row_methods_write_what_json_dumps_writes(tmp_path):
+    """Each row method's payload is json.dumps of its fields (non-finite and missing: null),
+    numpy scalars and integers as floats."""
+    import json
+
+    values = [*ODD, np.float32(0.1), np.float64(-2.5), np.int64(7), True]
+    with RecordingWriter(tmp_path / "rows.mcap") as w:
+        for i, v in enumerate(values):
+            w.steering(T0 + i, v, "steering_wheel" if i % 2 else "road_wheel")
+            w.kinematics(T0 + i, speed_mps=v, yaw_rate_dps=values[-1 - i])
+            w.controls(T0 + i, throttle=None, brake=v)
+
+    def num(v):
+        return None if v is None or not math.isfinite(float(v)) else float(v)
+
+    want = []
+    for i, v in enumerate(values):
+        frame = "steering_wheel" if i % 2 else "road_wheel"
+        kin = dict.fromkeys(("speed_mps", "accel_mps2", "heading_deg", "curb_distance_m"))
+        kin.update(speed_mps=num(v), yaw_rate_dps=num(values[-1 - i]))
+        want += [
+            {"angle_deg": num(v), "frame": frame},
+            kin,
+            {"throttle": None, "brake": num(v)},
+        ]
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "rows.mcap", "rb") as f:
+        got = [m.data for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got == [json.dumps(d, separators=(",", ":")).encode() for d in want]
