@@ -23,7 +23,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 import schemas
 from atn_data.chunk_writer import ChunkWriter, Payload
 from atn_data.direct_file import DirectFile
-from atn_data.protobuf import encode_image
+from atn_data.protobuf import encode_image, image_parts
 from atn_data.safe_write import (
     GuardedFile,
     clear_stale,
@@ -474,9 +474,14 @@ class RecordingWriter:
     # -- typed messages -----------------------------------------------------------------------
 
     def image(self, topic: str, log_time_ns: int, data: bytes, fmt: str) -> None:
-        """A camera frame or label image, bytes untouched; `fmt` is `jpeg` or `png`."""
+        """A camera frame or label image, bytes untouched; `fmt` is `jpeg` or `png`. Held as
+        its parts where a ChunkWriter works and `data` is bytes (which cannot change before
+        the batch is written): the frame is then copied once, into the chunk."""
         frame_id = topic.rsplit("/", 1)[-1]
-        self.write_raw(topic, log_time_ns, encode_image(log_time_ns, data, fmt, frame_id))
+        if self._chunks is None or type(data) is not bytes or topic not in IMAGE_TOPICS:
+            self.write_raw(topic, log_time_ns, encode_image(log_time_ns, data, fmt, frame_id))
+            return
+        self._typed(topic, log_time_ns, image_parts(log_time_ns, data, fmt, frame_id))
 
     # The three methods below write one row with the payload templates above; at the Comma
     # log's 100 Hz (15 messages a frame) `steering_payloads` & co. format a column at a time
@@ -521,7 +526,7 @@ class RecordingWriter:
         payload = CONTROLS_TEMPLATE[0] % (_num_bytes(throttle), _num_bytes(brake))
         self._typed(CONTROLS, log_time_ns, payload)
 
-    def _typed(self, topic: str, log_time_ns: int, payload: bytes) -> None:
+    def _typed(self, topic: str, log_time_ns: int, payload: Payload) -> None:
         """`write_raw` of a topic of the layout's own (no check of its name): held for the
         next batch where a ChunkWriter works."""
         if self._chunks is None:

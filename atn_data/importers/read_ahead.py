@@ -11,8 +11,8 @@ from __future__ import annotations
 import mmap
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 from atn_data.errors import AtnDataError
 from atn_data.importers.forked import Forked, can_fork
@@ -30,12 +30,12 @@ BATCH = 512  # messages a batch holds at most: a few frames' worth of a drive's 
 _INLINE = -1  # a size that says the bytes came in the header (too large for the slot)
 
 
-@dataclass(frozen=True)
-class Frame:
+class Frame(NamedTuple):
     """A camera message made ready in the reader: its time; its image, (bytes, format) to
     write, why the frame is skipped, or the error it raises; whether the image passed through
     untouched (the import checks that it decodes); its camera's `frame_id`, where the format
-    has one."""
+    has one. A named tuple: two are made for each camera message (`split`, `join`), and a
+    frozen dataclass sets each field through `object.__setattr__`."""
 
     t: int
     image: tuple[bytes, str] | str | AtnDataError
