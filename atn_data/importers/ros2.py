@@ -183,12 +183,6 @@ def png_pixels(data: bytes) -> int:
 # -- import -------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Latest:
-    t_ns: int = -(2**62)
-    value: float | None = None
-
-
 def _stamp(bag: CheckedBag, conn, msg, log_ns: int, options: ImportOptions) -> int:
     try:
         return stamp_ns(msg, log_ns, options.time_source)
@@ -289,7 +283,8 @@ class _Run:
         self.driver = next(
             (sigs[n].topic for n in ("speed", "yaw_rate", "accel") if n in sigs), None
         )
-        self.latest = {n: _Latest() for n in ("speed", "yaw_rate", "accel")}
+        # the latest (time, value) of each; a time no message has, before the first
+        self.latest = {n: (-(2**62), None) for n in ("speed", "yaw_rate", "accel")}
         self.front_times: list[int] = []
         self.counts: Counter = Counter()
         self.last_t: dict[str, int] = {}  # topic -> its last time kept
@@ -346,8 +341,9 @@ class _Run:
             self.front_times.append(frame.t)
 
     def _signal(self, conn, log_ns: int, raw: bytes) -> None:
-        sigs = self.signals_of[conn.topic]
-        fast = self.readers[conn.topic]
+        topic = conn.topic
+        sigs = self.signals_of[topic]
+        fast = self.readers[topic]
         got = fast.read(raw) if fast else None
         if got is None:  # rosbags decodes it, and says what is wrong where it does not
             msg = self.bag.decode(conn, log_ns, raw)
@@ -356,34 +352,45 @@ class _Run:
             t = _read_stamp(self.bag, conn, got, log_ns, self.options)
         else:
             t = log_ns
-        if not self._kept(conn.topic, t):
+        if not self._kept(topic, t):
             return
         if got is None:
             values = [self._field(conn, msg, sig) for _, sig in sigs]
         else:
-            values = [_finite(float(v)) for v in got[len(got) - len(sigs) :]]
+            values = got[len(got) - len(sigs) :]
         for (name, sig), value in zip(sigs, values, strict=True):
+            if value is not None:
+                value = float(value)
+                if not math.isfinite(value):
+                    value = None
             if name == "steering":
-                deg = None if value is None else steering_deg(value, sig.role)
-                if deg is None:
-                    self.result.skipped["steering messages with a non-finite angle"] += 1
-                elif not steering_in_range(deg, sig.role.frame):
-                    limit = MAX_STEERING_DEG[sig.role.frame or "road_wheel"]
-                    self.result.skipped[f"steering messages beyond {limit:g} degrees"] += 1
-                else:
-                    self.writer.steering(t, deg, sig.role.frame)
-                    lo, hi = self.steer_span or (t, t)
-                    self.steer_span = (min(lo, t), max(hi, t))
+                self._steering(t, value, sig)
             else:
-                convert = _CONVERT[name]
-                self.latest[name] = _Latest(t, None if value is None else convert(value, sig.role))
-        if conn.topic == self.driver:
-            fresh = {n: v.value if abs(t - v.t_ns) <= KINEMATICS_HOLD_NS else None
-                     for n, v in self.latest.items()}  # fmt: skip
-            self.writer.kinematics(
-                t, speed_mps=fresh["speed"], accel_mps2=fresh["accel"],
-                yaw_rate_dps=fresh["yaw_rate"],
-            )  # fmt: skip
+                self.latest[name] = (t, None if value is None else _CONVERT[name](value, sig.role))
+        if topic == self.driver:
+            self._kinematics(t)
+
+    def _steering(self, t: int, value: float | None, sig: Signal) -> None:
+        deg = None if value is None else steering_deg(value, sig.role)
+        if deg is None:
+            self.result.skipped["steering messages with a non-finite angle"] += 1
+        elif not steering_in_range(deg, sig.role.frame):
+            limit = MAX_STEERING_DEG[sig.role.frame or "road_wheel"]
+            self.result.skipped[f"steering messages beyond {limit:g} degrees"] += 1
+        else:
+            self.writer.steering(t, deg, sig.role.frame)
+            lo, hi = self.steer_span or (t, t)
+            self.steer_span = (min(lo, t), max(hi, t))
+
+    def _kinematics(self, t: int) -> None:
+        """A kinematics message at the driver topic's time `t`: each of the latest values
+        held at most KINEMATICS_HOLD_NS."""
+        fresh = {}
+        for name, (at, value) in self.latest.items():
+            fresh[name] = value if abs(t - at) <= KINEMATICS_HOLD_NS else None
+        self.writer.kinematics(
+            t, speed_mps=fresh["speed"], accel_mps2=fresh["accel"], yaw_rate_dps=fresh["yaw_rate"]
+        )
 
     def _field(self, conn, msg, sig: Signal) -> float | None:
         try:
