@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
+from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from operator import itemgetter
 
@@ -27,7 +28,10 @@ _FIXED = 9 + 24  # a chunk record's opcode, length, start, end and size: then it
 _BEFORE_DATA = 9 + 40  # ... CRC, compression's length, data's length: then its compression
 
 
+@cache
 def rosbags_version() -> str:
+    """The installed rosbags' version (read once: `importlib.metadata` parses its metadata
+    file on every call)."""
     try:
         return version("rosbags")
     except PackageNotFoundError:
