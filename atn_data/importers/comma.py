@@ -39,6 +39,7 @@ from atn_data.importers.common import (
     SourceWatch,
     check_source,
     encode_planes,
+    hashing,
     make_provenance,
     source_file_entries,
     source_file_entry,
@@ -188,7 +189,11 @@ def import_comma(
     """
     result = ImportResult(job=job, output=out_path)
     slots = _Slots()
-    with slots.inherited(), ProcessPoolExecutor(max_workers=ENCODE_WORKERS) as pool:
+    with (
+        slots.inherited(),
+        ProcessPoolExecutor(max_workers=ENCODE_WORKERS) as pool,
+        slots.hash_stopped_on_error(),  # else the pool's exit waits for the whole hash
+    ):
         pool.submit(int).result()  # start the workers before this process opens files or threads
         slots.forked()
         with open_h5(job.sources["camera"]) as cam, open_h5(job.sources["log"]) as log:
@@ -197,7 +202,8 @@ def import_comma(
                 why = f"log rows beyond the shortest signal ({', '.join(clip.short_keys)})"
                 result.skipped[why] = 1
             # hashed mapped in a worker, where a source cut short under the map is survivable
-            hashes = pool.submit(source_file_entries, [clip.cam_path, clip.log_path], 2, True)
+            sources = [clip.cam_path, clip.log_path]
+            hashes = pool.submit(hash_sources, sources, slots.ticket(STOP_SLOT))
             with RecordingWriter(out_path, direct=True) as writer:
                 with clip.watch.blamed(BrokenProcessPool, BadInputError):
                     frame_times = _write_blocks(
@@ -258,9 +264,18 @@ class _Slots:
 
     def __init__(self) -> None:
         self.name = os.urandom(8).hex()
-        size = max(SLOTS * SLOT_BYTES, mmap.PAGESIZE)
+        size = SLOTS * SLOT_BYTES + mmap.PAGESIZE  # and a page for the hash's stop byte
         self._memory = mmap.mmap(-1, size)  # MAP_SHARED | MAP_ANONYMOUS: forked, it is shared
         self._view = memoryview(self._memory)
+
+    @contextmanager
+    def hash_stopped_on_error(self) -> Iterator[None]:
+        """Inside: an error sets the stop byte the workers' hash looks at (`hash_sources`)."""
+        try:
+            yield
+        except BaseException:
+            self._memory[STOP_SLOT * SLOT_BYTES] = 1
+            raise
 
     @contextmanager
     def inherited(self) -> Iterator[None]:
@@ -294,6 +309,29 @@ class _Slots:
 
 
 _inherited: tuple[str, mmap.mmap] | None = None
+STOP_SLOT = SLOTS  # the ticket of the page after the slots: its first byte set stops the hash
+
+
+class _SharedStop:
+    """The stop byte of memory this worker inherited, as `hash_file` asks a stop event."""
+
+    def __init__(self, memory: mmap.mmap, at: int) -> None:
+        self._memory, self._at = memory, at
+
+    def is_set(self) -> bool:
+        return self._memory[self._at] != 0
+
+
+def hash_sources(paths: list[Path], ticket: tuple[str, int]) -> list[dict[str, object]]:
+    """In a worker: the provenance's entries of the clip's files (mapped: see `hash_file`),
+    stopped within a window once the import sets the stop byte of the memory it inherited."""
+    if _inherited is None or _inherited[0] != ticket[0]:
+        return source_file_entries(paths, 2, True)
+    hashing.stop = _SharedStop(_inherited[1], ticket[1] * SLOT_BYTES)
+    try:
+        return source_file_entries(paths, 2, True)
+    finally:
+        hashing.stop = None
 
 
 @dataclass

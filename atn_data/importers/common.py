@@ -96,7 +96,7 @@ def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str
     process with SIGBUS, so `mapped` is only for a worker process whose death the importer
     reads as a changed source (`SourceWatch`); a read just ends early."""
     h = blake3.blake3()
-    stop = getattr(_hashing, "stop", None)  # set where a BackgroundHash runs this
+    stop = getattr(hashing, "stop", None)  # set where a BackgroundHash runs this
     fd = open_source(path, root)
     try:
         size = os.fstat(fd).st_size
@@ -203,11 +203,12 @@ class HashCancelled(Exception):
 
 
 HASH_THREAD = "provenance hash"  # a BackgroundHash's thread, by name
-# The calling thread's BackgroundHash stop event, if it runs one (`hash_file` looks at it).
-_hashing = threading.local()
+# The calling thread's stop event (any object with `is_set`), if it runs a BackgroundHash or
+# an importer's worker set one (`hash_file` looks at it).
+hashing = threading.local()
 
 
-def _check_stop(stop: threading.Event | None) -> None:
+def _check_stop(stop) -> None:
     if stop is not None and stop.is_set():
         raise HashCancelled
 
@@ -250,7 +251,7 @@ class BackgroundHash:
         self._thread.join()
 
     def _run(self) -> None:
-        _hashing.stop = self._stop
+        hashing.stop = self._stop
         try:
             if self._entries is not None:
                 self._result = self._entries()

@@ -324,3 +324,33 @@ def test_a_hashing_worker_killed_by_a_source_cut_short_is_named(tmp_path, monkey
     cam, _ = write_comma_clip(tmp_path / "src", frames=6, x_chunks=None)
     monkeypatch.setattr(comma, "source_file_entries", _cut_short_and_die)
     _import_is_refused_naming(tmp_path, cam)
+
+
+def _hashed_over_and_over(paths, levels, mapped):
+    """In a worker: the clip's camera file hashed a thousand times, each counted in a file."""
+    from atn_data.importers.common import hash_file
+
+    count = paths[0].parent.parent / "hashed"
+    for i in range(1000):
+        hash_file(paths[0], mapped=mapped)
+        count.write_text(str(i + 1))
+    return []
+
+
+def test_a_failed_import_stops_its_workers_hash(tmp_path, monkeypatch):
+    """The pool's exit waits for the tasks it runs: the hash stops at its next window."""
+    from atn_data.errors import BadFieldError
+    from atn_data.importers import comma
+
+    cam, _ = write_comma_clip(tmp_path / "src", frames=30)
+
+    def fail(*args, **kwargs):
+        raise BadFieldError(cam, "a block that does not parse")
+
+    monkeypatch.setattr(comma, "source_file_entries", _hashed_over_and_over)
+    monkeypatch.setattr(comma, "_write_block", fail)
+    (job,) = discover(tmp_path / "src")
+    with pytest.raises(BadFieldError, match="does not parse"):
+        run_job(job, tmp_path / "out", ImportOptions())
+    count = tmp_path / "src" / "hashed"
+    assert int(count.read_text()) < 1000 if count.exists() else True
