@@ -4,7 +4,8 @@ rosbags (`rosbag2.storage_mcap.msgsrc`) reads each message record of a chunk thr
 `BytesIO` of its own: five reads, two `tell`s and two buffers a message, most of a ROS 2
 import's reader once its frames are decoded. `msgsrc` here yields the same `Msg` tuples in the
 same order, the same errors for a damaged chunk, from one pass of `struct.unpack_from` over the
-chunk; `install` puts it in place of rosbags' own, only on the rosbags versions it was checked
+chunk; `install` puts it in place of rosbags' own (in rosbags' module: for every reader in the
+process, which reads the same messages either way), only on the rosbags versions it was checked
 against (`CHECKED_ROSBAGS_VERSIONS`: tests/atn_data/importers/test_rosbags_mcap.py compares the
 two there, message for message and error for error). Written by hand because no library reads
 a chunk's records faster: mcap's own reader builds a record object a message.
@@ -25,7 +26,7 @@ _LENGTH = struct.Struct("<Q")
 _HEADER = struct.Struct("<HIQQ")  # a message record's channel, sequence, log and publish time
 _CRC = struct.Struct("<I")
 _FIXED = 9 + 24  # a chunk record's opcode, length, start, end and size: then its CRC
-_BEFORE_DATA = 9 + 40  # ... CRC, compression's length, data's length: then its compression
+_BEFORE_DATA = 9 + 40  # up to the data: those, the CRC and two lengths (and the compression's name)
 
 
 @cache
