@@ -395,10 +395,7 @@ class RecordingWriter:
             known = topic in self._channels or topic in IMAGE_TOPICS or topic in JSON_TOPICS
             if not known:
                 raise KeyError(topic)  # a topic the layout has not, as registering it raises
-            self._pending.append((topic, int(log_time_ns), payload))
-            self.counts[topic] = self.counts.get(topic, 0) + 1
-            if len(self._pending) >= PENDING_MESSAGES:
-                self._flush()
+            self._hold(topic, log_time_ns, payload)
             return
         channel = self._channel_id(topic)
         t = int(log_time_ns)
@@ -532,6 +529,10 @@ class RecordingWriter:
         if self._chunks is None:
             self.write_raw(topic, log_time_ns, payload)
             return
+        self._hold(topic, log_time_ns, payload)
+
+    def _hold(self, topic: str, log_time_ns: int, payload: Payload) -> None:
+        """Hold a message for the next batch (counted now), writing the batch once it is full."""
         self._pending.append((topic, int(log_time_ns), payload))
         self.counts[topic] = self.counts.get(topic, 0) + 1
         if len(self._pending) >= PENDING_MESSAGES:

@@ -325,9 +325,8 @@ class _SharedStop:
 def hash_sources(paths: list[Path], ticket: tuple[str, int]) -> list[dict[str, object]]:
     """In a worker: the provenance's entries of the clip's files (mapped: see `hash_file`),
     stopped within a window once the import sets the stop byte of the memory it inherited."""
-    if _inherited is None or _inherited[0] != ticket[0]:
-        return source_file_entries(paths, 2, True)
-    hashing.stop = _SharedStop(_inherited[1], ticket[1] * SLOT_BYTES)
+    ours = _inherited is not None and _inherited[0] == ticket[0]
+    hashing.stop = _SharedStop(_inherited[1], ticket[1] * SLOT_BYTES) if ours else None
     try:
         return source_file_entries(paths, 2, True)
     finally:

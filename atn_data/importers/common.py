@@ -96,7 +96,7 @@ def hash_file(path: Path, root: Path | None = None, mapped: bool = False) -> str
     process with SIGBUS, so `mapped` is only for a worker process whose death the importer
     reads as a changed source (`SourceWatch`); a read just ends early."""
     h = blake3.blake3()
-    stop = getattr(hashing, "stop", None)  # set where a BackgroundHash runs this
+    stop = getattr(hashing, "stop", None)  # a BackgroundHash's, or an importer worker's
     fd = open_source(path, root)
     try:
         size = os.fstat(fd).st_size

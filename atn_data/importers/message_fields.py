@@ -102,8 +102,7 @@ class FieldReader:
         else:
             return None, None
         values: list = [None] * self._wanted
-        pos, size, cdr = 0, len(raw), not self._ros1
-        size -= base
+        pos, size, cdr = 0, len(raw) - base, not self._ros1
         strings: list[tuple[int, int, bytes]] = []
         fields: list[tuple[int, str, int]] = []
         try:
@@ -148,12 +147,13 @@ class _Laid:
         self.head, self.size, self.cdr, self.wanted = head, size, cdr, wanted
         self.u32 = _U32[end].unpack_from
         self.strings = [[at, length, text] for at, length, text in strings]
+        fields = sorted(fields)  # by offset
         fmt, read_to = end, 0
-        for at, code, _ in sorted(fields):
+        for at, code, _ in fields:
             fmt += f"{at - read_to}x{code}" if at > read_to else code
             read_to = at + struct.calcsize(code)
         self.unpack = struct.Struct(fmt).unpack_from
-        self.slots = [slot for _, _, slot in sorted(fields)]
+        self.slots = [slot for _, _, slot in fields]
 
     def read(self, raw: bytes) -> list | None:
         if len(raw) != self.size or raw[: len(self.head)] != self.head:

@@ -360,9 +360,7 @@ class _Run:
             values = got[len(got) - len(sigs) :]
         for (name, sig), value in zip(sigs, values, strict=True):
             if value is not None:
-                value = float(value)
-                if not math.isfinite(value):
-                    value = None
+                value = _finite(float(value))
             if name == "steering":
                 self._steering(t, value, sig)
             else:
